@@ -1,0 +1,83 @@
+"""The frame store: each clip decoded once, resized once per resolution, memory-mapped by its jobs.
+
+Frames of a clip at one size live in an uint8 `.npy` file under `OUT/.frames/` (one per clip content hash
+and size). A complete frame file left by an interrupted benchmark is reused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from benchmark.plan import BenchmarkConfig, ClipInfo
+from flycamd.errors import DataError
+
+logger = logging.getLogger(__name__)
+
+
+def frames_path(config: BenchmarkConfig, clip: ClipInfo, width: int, height: int) -> Path:
+    """The frame file of a clip at one size."""
+    return config.frames_dir / f"{clip.content_hash[:20]}_{width}x{height}.npy"
+
+
+def frames_file_ok(path: Path, n_frames: int, width: int, height: int) -> bool:
+    """Whether `path` is a complete frame file of that many frames at that size."""
+    try:
+        frames = np.load(path, mmap_mode="r")
+    except (OSError, ValueError):
+        return False
+    return frames.shape == (n_frames, height, width, 3) and frames.dtype == np.uint8
+
+
+def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> None:
+    """Decode `clip` once and write every frame, resized to each (width, height), to its `.npy` path."""
+    n = clip.n_frames
+    outs = []
+    try:
+        for width, height, path in targets:
+            tmp = f"{path}.{os.getpid()}.tmp"
+            array = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, height, width, 3))
+            outs.append((width, height, path, tmp, array))
+        count = 0
+        for i, frame in enumerate(clip.frames()):
+            if i >= n:
+                break
+            count += 1
+            for width, height, _, _, array in outs:
+                if (frame.shape[1], frame.shape[0]) == (width, height):
+                    array[i] = frame
+                else:
+                    shrink = width < frame.shape[1]
+                    array[i] = cv2.resize(frame, (width, height),
+                                          interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        if count != n:
+            raise DataError(f"{clip.path}: decoded {count} frames, the ground truth has {n}")
+        for _, _, path, tmp, array in outs:
+            array.flush()
+            del array
+            os.replace(tmp, path)
+        outs = []
+    finally:
+        for *_, tmp, _array in outs:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
+class FrameSequence:
+    """Frames of a memory-mapped frame file; each access returns a private copy."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._frames = np.load(path, mmap_mode="r")
+
+    def __len__(self) -> int:
+        return int(self._frames.shape[0])
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        return np.array(self._frames[index])
