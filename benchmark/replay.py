@@ -28,7 +28,7 @@ import numpy as np
 
 from flycamd.core import Box, GroundTruthFrame, TrackResult
 from flycamd.errors import FlycamError
-from flycamd.trackers import Tracker
+from flycamd.trackers import Tracker, seed_random_state
 
 logger = logging.getLogger(__name__)
 
@@ -136,6 +136,9 @@ def track_span(make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray]
     box = ground_truth[start].box
     if box is None:
         raise FlycamError(f"{label}: frame {start + 1} has no ground-truth box to initialise on")
+    # A fixed random state before the tracker is made (plug-ins included), so that a span's result does
+    # not depend on what ran before it in this process.
+    seed_random_state(python=True)
     runtime = SafeRuntime(make_tracker(), label, trajectory)
     trajectory.init_boxes[start] = box
     initialised = runtime.init(start, frames[start], box)

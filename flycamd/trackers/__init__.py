@@ -4,13 +4,22 @@ Every tracker has the same two calls: `init(frame, box)` and `update(frame) -> T
 `create(name, **params)` always returns a fresh instance, and the OpenCV wrappers build a new OpenCV
 object on every `init`, so no state can leak between clips or re-initialisations.
 
+Determinism: some trackers draw random numbers from process-wide generators that a fresh object does
+not reset (MIL's Haar features and TLD's sampling use C `rand()` and OpenCV's `theRNG()`).
+`seed_random_state()` puts every generator a tracker may use into a fixed state; the OpenCV wrappers
+call it on every `init`, before the OpenCV object is built, so a run's trajectory does not depend on
+what ran before it in the same process. docs/benchmark.md lists which trackers are deterministic.
+
 Third-party trackers register through the `flycamd.trackers` entry point group: the entry point's
 name is the tracker name and its value a `TrackerSpec` or a zero-argument factory returning a tracker.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
+import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -24,6 +33,44 @@ from flycamd.errors import FlycamError
 logger = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "flycamd.trackers"
+TRACKER_SEED = 0  # glibc treats srand(0) as srand(1), the state of a fresh process
+
+_libc: ctypes.CDLL | None = None
+
+
+def _c_library() -> ctypes.CDLL | None:
+    """The C library whose `rand()` OpenCV's legacy trackers call, or None where it cannot be found."""
+    global _libc
+    if _libc is None:
+        for name in (None, ctypes.util.find_library("c")):
+            try:
+                lib = ctypes.CDLL(name)
+                lib.srand  # noqa: B018  (checks the symbol exists)
+            except (OSError, AttributeError, TypeError):
+                continue
+            _libc = lib
+            break
+        else:
+            logger.warning("C library not found: C rand() cannot be seeded, MIL and TLD may not repeat")
+    return _libc
+
+
+def seed_random_state(seed: int = TRACKER_SEED, *, python: bool = False) -> None:
+    """Put the random generators a tracker may use into a fixed state.
+
+    OpenCV's `theRNG()` of the calling thread (trackers run single-threaded in the benchmark) and the C
+    library's `rand()`; with `python`, also Python's `random` and NumPy's legacy global generator (what
+    a plug-in tracker would use; the benchmark's replay seeds those, the daemon leaves them alone).
+    """
+    import cv2
+
+    cv2.setRNGSeed(seed)
+    lib = _c_library()
+    if lib is not None:
+        lib.srand(ctypes.c_uint(seed))
+    if python:
+        random.seed(seed)
+        np.random.seed(seed)  # noqa: NPY002  (the legacy global generator is what a plug-in would use)
 
 
 @runtime_checkable

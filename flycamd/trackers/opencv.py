@@ -16,7 +16,7 @@ import numpy as np
 
 from flycamd.core import Box, TrackResult
 from flycamd.errors import FlycamError
-from flycamd.trackers import TrackerSpec, register
+from flycamd.trackers import TrackerSpec, register, seed_random_state
 
 NANO_BACKBONE = "nanotrack_v2/nanotrack_backbone_sim.onnx"
 NANO_HEAD = "nanotrack_v2/nanotrack_head_sim.onnx"
@@ -42,7 +42,8 @@ class OpenCVTracker:
         self._cv: Any = None
 
     def init(self, frame: np.ndarray, box: Box) -> None:
-        """Build a new OpenCV tracker and initialise it on `box`."""
+        """Build a new OpenCV tracker, from a fixed random state, and initialise it on `box`."""
+        seed_random_state()  # before the object is built: MIL copies theRNG() in its constructor
         self._cv = self._make()
         result = self._cv.init(frame, box.to_cv())
         if result is False:  # legacy trackers return a flag; the new API returns None
