@@ -28,8 +28,8 @@ Direction = Literal["higher", "lower", "none"]
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "n_frames", "n_objects", "n_match", "tp", "fp", "fn", "tn", "sotp", "sota", "recall", "precision",
-    "fpf", "sodp", "completeness", "mt", "pt", "ml", "fm", "frag", "fps", "tr", "auc", "p20", "np20",
-    "lt_pr", "lt_re", "lt_f",
+    "fpf", "sodp", "completeness", "mt", "pt", "ml", "coverage", "mt_cov", "pt_cov", "ml_cov", "fm",
+    "frag", "fps", "tr", "auc", "p20", "np20", "lt_pr", "lt_re", "lt_f",
 )  # fmt: skip
 
 FRAME_CLASSES: tuple[str, ...] = ("TP", "FPd", "FN", "FPa", "TN")
@@ -41,6 +41,7 @@ NP20_THRESHOLD = 0.2
 MT_COMPLETENESS = 0.8
 ML_COMPLETENESS = 0.2
 _TIE_EPS = 1e-12  # F values closer than this are a tie
+VOT_THRESHOLD_RESOLUTION = 100  # thresholds of the VOT-LT aggregate (vot-toolkit's default resolution)
 
 _ARROWS = {"higher": "↑", "lower": "↓", "none": ""}
 
@@ -115,7 +116,21 @@ _METRICS = (
     Metric("mt", "higher", "MT (mostly tracked) = 1 if Completeness >= 0.8 else 0; NaN if it is NaN."),
     Metric("pt", "none", "PT (partly tracked) = 1 if 0.2 < Completeness < 0.8 else 0; NaN if it is NaN."),
     Metric("ml", "lower", "ML (mostly lost) = 1 if Completeness <= 0.2 else 0; NaN if it is NaN."),
-    Metric("fm", "lower", "FM = (FN + FP) / N_objects (= 1 - SOTA); NaN if N_objects = 0."),
+    Metric(
+        "coverage",
+        "higher",
+        "Coverage = frames with object and a hypothesis with IoU >= T_iou / N_objects (the share of the "
+        "ground truth's visible length that is tracked, as CLEAR-MOT's MT/PT/ML use it); NaN if "
+        "N_objects = 0.",
+        label="Coverage",
+    ),
+    Metric("mt_cov", "higher", "MT by coverage (CLEAR-MOT) = 1 if Coverage >= 0.8 else 0; NaN if it is NaN.",
+           label="MT_cov"),
+    Metric("pt_cov", "none", "PT by coverage = 1 if 0.2 < Coverage < 0.8 else 0; NaN if it is NaN.",
+           label="PT_cov"),
+    Metric("ml_cov", "lower", "ML by coverage (CLEAR-MOT) = 1 if Coverage <= 0.2 else 0; NaN if it is NaN.",
+           label="ML_cov"),
+    Metric("fm", "lower", "FM = (FN + FP) / N_objects (the study's; always 1 - SOTA); NaN if N_objects = 0."),
     Metric(
         "frag",
         "lower",
@@ -166,7 +181,8 @@ _METRICS = (
         "lt_f",
         "higher",
         "LT-F = max over tau in the distinct observed confidences of 2 Pr Re / (Pr + Re) (0 if Pr = Re = "
-        "0; tau* = lowest tau on ties); 0 if no hypothesis; NaN if N_objects = 0.",
+        "0; tau* = the lowest tau whose F is within 1e-12 of the maximum); 0 if no hypothesis; NaN if "
+        "N_objects = 0. Summary rows aggregate the VOT-LT way (see long_term_aggregate).",
         label="LT-F",
     ),
 )
@@ -318,6 +334,17 @@ def _harmonic(pr: float, re: float) -> float:
     return 2.0 * pr * re / (pr + re) if pr + re > 0 else 0.0
 
 
+def _cumulative(conf: np.ndarray, iou: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distinct confidences (ascending), and per threshold the count and IoU sum of frames with conf >= it.
+
+    One sort and two cumulative sums: O(n log n) for n hypotheses.
+    """
+    order = np.argsort(-conf, kind="stable")  # descending confidence
+    c, cum_n, cum_iou = conf[order], np.arange(1, conf.size + 1), np.cumsum(iou[order])
+    last = np.r_[c[1:] != c[:-1], True]  # the last frame of each run of equal confidence
+    return c[last][::-1], cum_n[last][::-1], cum_iou[last][::-1]
+
+
 def _long_term(f: _Frames, n_objects: int) -> tuple[float, float, float]:
     """(Pr, Re, F) at the confidence threshold that maximises F."""
     conf, iou = f.conf[f.hyp], f.iou[f.hyp]  # iou is 0 on no-object frames
@@ -328,14 +355,72 @@ def _long_term(f: _Frames, n_objects: int) -> tuple[float, float, float]:
     if n_objects == 0:
         # Every hypothesis is on a no-object frame: Pr = 0 at every tau, Re and F undefined.
         return float(iou.mean()), math.nan, math.nan
-    best = (math.nan, math.nan, -1.0)
-    for tau in np.unique(conf):  # ascending; on a tie (to rounding) the lowest tau, keeping more frames
-        sel = conf >= tau
-        pr, re = float(iou[sel].mean()), float(iou[sel].sum()) / n_objects
-        fscore = _harmonic(pr, re)
-        if fscore > best[2] + _TIE_EPS:
-            best = (pr, re, fscore)
-    return best
+    _, count, total = _cumulative(conf, iou)
+    pr, re = total / count, total / n_objects
+    fscore = np.where(pr + re > 0, 2.0 * pr * re / np.where(pr + re > 0, pr + re, 1.0), 0.0)
+    best = int(np.argmax(fscore >= fscore.max() - _TIE_EPS))  # the lowest tau within the tie tolerance
+    return float(pr[best]), float(re[best]), float(fscore[best])
+
+
+@dataclass(frozen=True, slots=True)
+class LongTermData:
+    """What the VOT-LT aggregate needs of one run: confidence and IoU of every hypothesis, N_objects."""
+
+    confidence: tuple[float, ...]
+    iou: tuple[float, ...]
+    n_objects: int
+
+
+def long_term_data(gt: Sequence[GroundTruthFrame], hyp: Sequence[TrackResult]) -> LongTermData:
+    """The per-run input of `long_term_aggregate` (confidence None/NaN counts as 1, as in `evaluate`)."""
+    f = _frames(gt, hyp)
+    return LongTermData(tuple(f.conf[f.hyp].tolist()), tuple(f.iou[f.hyp].tolist()), int(f.obj.sum()))
+
+
+def vot_thresholds(confidences: Sequence[float], resolution: int = VOT_THRESHOLD_RESOLUTION) -> np.ndarray:
+    """VOT-LT's thresholds: up to `resolution` - 2 quantiles of the pooled confidences, then +inf, -inf.
+
+    The vot-toolkit's `determine_thresholds`: confidences sorted descending; with more than
+    `resolution` - 2 of them, every `delta`-th one (delta = floor(n / (resolution - 2))), else all.
+    """
+    scores = np.sort(np.asarray([c for c in confidences if not math.isnan(c)], float))[::-1]
+    if scores.size > resolution - 2:
+        delta = math.floor(scores.size / (resolution - 2))
+        idx = np.round(np.linspace(delta, scores.size - delta, num=resolution - 2)).astype(int)
+        scores = scores[idx]
+    return np.concatenate(([math.inf], scores, [-math.inf]))
+
+
+def long_term_aggregate(runs: Sequence[LongTermData],
+                        resolution: int = VOT_THRESHOLD_RESOLUTION) -> tuple[float, float, float]:
+    """(Pr, Re, F) over several runs the VOT-LT way.
+
+    At each threshold of `vot_thresholds` (over every run's confidences), Pr and Re of each run (Pr = 1
+    and Re = 0 where no hypothesis reaches it, as the toolkit does), averaged over the runs; F from the
+    averages; the maximum F and its Pr, Re (the highest threshold on a tie). Runs without an object frame
+    are left out (their recall is undefined); NaN if none is left.
+    """
+    kept = [r for r in runs if r.n_objects > 0]
+    if not kept:
+        return math.nan, math.nan, math.nan
+    thresholds = vot_thresholds([c for r in kept for c in r.confidence], resolution)
+    pr_sum, re_sum = np.zeros(thresholds.size), np.zeros(thresholds.size)
+    for run in kept:
+        conf, iou = np.asarray(run.confidence, float), np.asarray(run.iou, float)
+        if conf.size == 0:
+            pr_sum += 1.0
+            continue
+        levels, count, total = _cumulative(conf, iou)
+        # frames with conf >= t: the entry of the lowest distinct confidence >= t
+        pos = np.searchsorted(levels, thresholds, side="left")
+        has = pos < levels.size
+        safe = np.minimum(pos, levels.size - 1)
+        pr_sum += np.where(has, total[safe] / count[safe], 1.0)
+        re_sum += np.where(has, total[safe] / run.n_objects, 0.0)
+    pr, re = pr_sum / len(kept), re_sum / len(kept)
+    fscore = np.where(pr + re > 0, 2.0 * pr * re / np.where(pr + re > 0, pr + re, 1.0), 0.0)
+    best = int(np.argmax(fscore))
+    return float(pr[best]), float(re[best]), float(fscore[best])
 
 
 # --- all metrics ----------------------------------------------------------------------------------
@@ -346,16 +431,14 @@ def _completeness_flags(completeness: float) -> tuple[float, float, float]:
     if math.isnan(completeness):
         return math.nan, math.nan, math.nan
     mt = completeness >= MT_COMPLETENESS
-    ml = completeness <= ML_COMPLETENESS
+    ml = completeness <= ML_COMPLETENESS  # the same 0.8 / 0.2 bounds for coverage (CLEAR-MOT's)
     return float(mt), float(not mt and not ml), float(ml)
 
 
 def _frag(f: _Frames, t_iou: float) -> int:
     """Covered -> not covered transitions between consecutive scored frames with object."""
     covered = f.obj & f.hyp & (f.iou >= t_iou)
-    return sum(
-        1 for t in range(1, len(covered)) if f.obj[t - 1] and f.obj[t] and covered[t - 1] and not covered[t]
-    )
+    return int(np.sum(f.obj[:-1] & f.obj[1:] & covered[:-1] & ~covered[1:]))
 
 
 def evaluate(
@@ -384,8 +467,10 @@ def evaluate(
     n_match, fp = n["TP"] + n["FPd"], n["FPd"] + n["FPa"]
     matched = f.obj & f.hyp
     d = np.hypot(f.dx_px / width, f.dy_px / height)
-    completeness = _ratio(np.sum(matched & (f.iou >= t_iou)), n_match)
+    covered = int(np.sum(matched & (f.iou >= t_iou)))
+    completeness, coverage = _ratio(covered, n_match), _ratio(covered, n_objects)
     mt, pt, ml = _completeness_flags(completeness)
+    mt_cov, pt_cov, ml_cov = _completeness_flags(coverage)
     total_s = float(f.seconds.sum())
     errors_native = _centre_errors(f, native_width / width, native_height / height)
     errors_norm = np.where(f.hyp, np.hypot(f.dx_px / f.gt_w, f.dy_px / f.gt_h), np.inf)[f.obj]
@@ -408,6 +493,10 @@ def evaluate(
         "mt": mt,
         "pt": pt,
         "ml": ml,
+        "coverage": coverage,
+        "mt_cov": mt_cov,
+        "pt_cov": pt_cov,
+        "ml_cov": ml_cov,
         "fm": _ratio(n["FN"] + fp, n_objects),
         "frag": _frag(f, t_iou),
         "fps": n_frames / total_s if total_s > 0 else math.nan,

@@ -430,6 +430,8 @@ def _reference(gt, res, width, height, nw, nh, t_iou, t_dist) -> dict[str, float
         "precision": tp / (tp + fp),
         "fpf": fp / n, "sodp": iou[both].sum() / nm, "completeness": comp,
         "mt": float(comp >= 0.8), "pt": float(0.2 < comp < 0.8), "ml": float(comp <= 0.2),
+        "coverage": cov.sum() / no, "mt_cov": float(cov.sum() / no >= 0.8),
+        "pt_cov": float(0.2 < cov.sum() / no < 0.8), "ml_cov": float(cov.sum() / no <= 0.2),
         "fm": (fn + fp) / no, "frag": frag, "fps": n / sum(r.seconds for r in res), "tr": nm / no,
         "auc": succ.mean(), "p20": np.mean(err_native <= 20), "np20": np.mean(err_norm <= 0.2),
         "lt_pr": pr[best], "lt_re": re[best], "lt_f": f[best],
@@ -453,3 +455,52 @@ def test_parity_with_vectorised_reference(seed: int) -> None:
         assert got[key] == pytest.approx(float(ref[key]), abs=1e-9, rel=1e-9), key
     x, y = success_curve(gt, res)
     assert np.mean(y) == pytest.approx(ref["auc"], abs=1e-9)
+
+
+# --- coverage (CLEAR-MOT's MT/PT/ML) and the VOT-LT aggregate --------------------------------------
+
+
+def test_coverage_counts_the_ground_truth_length_not_the_matches() -> None:
+    # 3 covered frames out of 200 visible, then failure: the study's Completeness is 3/3 (mostly
+    # tracked), coverage is 3/200 (mostly lost, as CLEAR-MOT counts it).
+    res = [hyp()] * 3 + [miss()] * 197
+    got = evaluate([vis()] * 200, res, width=W, height=H)
+    assert_metrics(got, {"completeness": 1.0, "mt": 1.0, "ml": 0.0, "coverage": 0.015, "mt_cov": 0.0,
+                         "pt_cov": 0.0, "ml_cov": 1.0})
+
+
+def test_coverage_bounds_and_empty_cases() -> None:
+    # 4 of 5 visible frames covered (IoU 1), one with IoU 1/7 < 0.4: coverage 0.8 -> MT by coverage.
+    got = evaluate([vis()] * 5 + [absent()], [hyp()] * 4 + [hyp(G15), hyp()], width=W, height=H)
+    assert_metrics(got, {"coverage": 0.8, "mt_cov": 1.0, "pt_cov": 0.0, "ml_cov": 0.0})
+    got = evaluate([absent()] * 2, [hyp(), miss()], width=W, height=H)
+    assert all(math.isnan(got[k]) for k in ("coverage", "mt_cov", "pt_cov", "ml_cov"))
+
+
+def test_long_term_aggregate_by_hand() -> None:
+    # Run A: 2 objects; hypotheses conf 0.9 IoU 1, conf 0.5 IoU 0.4. Run B: 2 objects; conf 0.7 IoU 0.
+    # Thresholds (VOT): inf, 0.9, 0.7, 0.5, -inf.
+    #   inf: A Pr 1 Re 0, B Pr 1 Re 0 -> Pr 1, Re 0, F 0
+    #   0.9: A Pr 1 Re 0.5; B none -> Pr 1 Re 0 -> mean Pr 1, Re 0.25, F = 0.5/1.25 = 0.4
+    #   0.7: A Pr 1 Re 0.5; B Pr 0 Re 0 -> Pr 0.5, Re 0.25, F = 0.25/0.75 = 1/3
+    #   0.5 / -inf: A Pr 0.7 Re 0.7; B Pr 0 Re 0 -> Pr 0.35, Re 0.35, F 0.35
+    # (the mean of the per-run maxima is (0.7 + 0) / 2 = 0.35: A's best threshold is 0.5 on its own)
+    a = metrics.LongTermData((0.9, 0.5), (1.0, 0.4), 2)
+    b = metrics.LongTermData((0.7,), (0.0,), 2)
+    assert metrics.long_term_aggregate([a, b]) == pytest.approx((1.0, 0.25, 0.4))
+    # A run without objects is left out; none left -> NaN
+    empty = metrics.LongTermData((0.3,), (0.0,), 0)
+    assert metrics.long_term_aggregate([a, empty]) == pytest.approx(metrics.long_term_aggregate([a]))
+    assert all(math.isnan(v) for v in metrics.long_term_aggregate([empty]))
+
+
+def test_long_term_is_fast_on_long_clips() -> None:
+    # O(n log n): 200k hypotheses with distinct confidences (the O(n k) loop took minutes here).
+    rng = np.random.default_rng(0)
+    n = 200_000
+    conf, iou = rng.permutation(n) / n, rng.uniform(0, 1, n)
+    data = metrics.LongTermData(tuple(conf.tolist()), tuple(iou.tolist()), n)
+    levels, count, total = metrics._cumulative(conf, iou)
+    assert levels.size == n and count[0] == n and total[0] == pytest.approx(iou.sum())
+    pr, re, f = metrics.long_term_aggregate([data])
+    assert 0.0 < f <= 1.0
