@@ -207,9 +207,12 @@ def main(args: argparse.Namespace) -> int:
     outputs.write_trajectories(out_dir, result)
     # Summaries group runs by the --res entry that produced them (the study's resolution groups);
     # results.csv keeps the evaluated width.
-    grouped = [{**row, "res": job.res_group or row["res"]}
-               for row, job in zip(rows, result.jobs, strict=True)]
+    grouped = outputs.summary_rows(result, rows)
     table = outputs.write_reports(out_dir, grouped, result.records)
+    differing = outputs.differing_runs(grouped)
+    if differing:
+        print(f"warning: repeated runs gave different trajectories (nondeterministic): {', '.join(differing)}"
+              " (n_differ in the summaries, the spread in summary_*.csv)", file=sys.stderr)
     n_errors = sum(len(r["errors"]) for r in result.records)
     if n_errors:
         print(f"warning: {n_errors} tracker errors were recorded as failures (see results.json runs[].extra)",

@@ -28,8 +28,10 @@ Direction = Literal["higher", "lower", "none"]
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "n_frames", "n_objects", "n_match", "tp", "fp", "fn", "tn", "sotp", "sota", "recall", "precision",
-    "fpf", "sodp", "completeness", "mt", "pt", "ml", "coverage", "mt_cov", "pt_cov", "ml_cov", "fm",
-    "frag", "fps", "tr", "auc", "p20", "np20", "lt_pr", "lt_re", "lt_f",
+    "fpf", "sodp", "completeness", "mt", "pt", "ml", "fm", "frag", "fps", "tr", "auc", "p20", "np20",
+    "lt_pr", "lt_re", "lt_f",
+    # not in the study: CLEAR-MOT's coverage of the ground truth's length, after the study's columns
+    "coverage", "mt_cov", "pt_cov", "ml_cov",
 )  # fmt: skip
 
 FRAME_CLASSES: tuple[str, ...] = ("TP", "FPd", "FN", "FPa", "TN")
@@ -116,20 +118,6 @@ _METRICS = (
     Metric("mt", "higher", "MT (mostly tracked) = 1 if Completeness >= 0.8 else 0; NaN if it is NaN."),
     Metric("pt", "none", "PT (partly tracked) = 1 if 0.2 < Completeness < 0.8 else 0; NaN if it is NaN."),
     Metric("ml", "lower", "ML (mostly lost) = 1 if Completeness <= 0.2 else 0; NaN if it is NaN."),
-    Metric(
-        "coverage",
-        "higher",
-        "Coverage = frames with object and a hypothesis with IoU >= T_iou / N_objects (the share of the "
-        "ground truth's visible length that is tracked, as CLEAR-MOT's MT/PT/ML use it); NaN if "
-        "N_objects = 0.",
-        label="Coverage",
-    ),
-    Metric("mt_cov", "higher", "MT by coverage (CLEAR-MOT) = 1 if Coverage >= 0.8 else 0; NaN if it is NaN.",
-           label="MT_cov"),
-    Metric("pt_cov", "none", "PT by coverage = 1 if 0.2 < Coverage < 0.8 else 0; NaN if it is NaN.",
-           label="PT_cov"),
-    Metric("ml_cov", "lower", "ML by coverage (CLEAR-MOT) = 1 if Coverage <= 0.2 else 0; NaN if it is NaN.",
-           label="ML_cov"),
     Metric("fm", "lower", "FM = (FN + FP) / N_objects (the study's; always 1 - SOTA); NaN if N_objects = 0."),
     Metric(
         "frag",
@@ -185,6 +173,20 @@ _METRICS = (
         "N_objects = 0. Summary rows aggregate the VOT-LT way (see long_term_aggregate).",
         label="LT-F",
     ),
+    Metric(
+        "coverage",
+        "higher",
+        "Coverage = frames with object and a hypothesis with IoU >= T_iou / N_objects (the share of the "
+        "ground truth's visible length that is tracked, as CLEAR-MOT's MT/PT/ML use it); NaN if "
+        "N_objects = 0.",
+        label="Coverage",
+    ),
+    Metric("mt_cov", "higher", "MT by coverage (CLEAR-MOT) = 1 if Coverage >= 0.8 else 0; NaN if it is NaN.",
+           label="MT_cov"),
+    Metric("pt_cov", "none", "PT by coverage = 1 if 0.2 < Coverage < 0.8 else 0; NaN if it is NaN.",
+           label="PT_cov"),
+    Metric("ml_cov", "lower", "ML by coverage (CLEAR-MOT) = 1 if Coverage <= 0.2 else 0; NaN if it is NaN.",
+           label="ML_cov"),
 )
 DEFINITIONS: dict[str, Metric] = {m.name: m for m in _METRICS}
 
@@ -493,10 +495,6 @@ def evaluate(
         "mt": mt,
         "pt": pt,
         "ml": ml,
-        "coverage": coverage,
-        "mt_cov": mt_cov,
-        "pt_cov": pt_cov,
-        "ml_cov": ml_cov,
         "fm": _ratio(n["FN"] + fp, n_objects),
         "frag": _frag(f, t_iou),
         "fps": n_frames / total_s if total_s > 0 else math.nan,
@@ -507,4 +505,8 @@ def evaluate(
         "lt_pr": lt_pr,
         "lt_re": lt_re,
         "lt_f": lt_f,
+        "coverage": coverage,
+        "mt_cov": mt_cov,
+        "pt_cov": pt_cov,
+        "ml_cov": ml_cov,
     }

@@ -20,8 +20,14 @@ from typing import Any
 import numpy as np
 
 import flycamd
-from benchmark import metrics
-from benchmark.runner import BenchmarkConfig, BenchmarkResult, Job
+from benchmark import metrics, report
+from benchmark.runner import (
+    BenchmarkConfig,
+    BenchmarkResult,
+    Job,
+    scale_ground_truth,
+    trajectory_from_rows,
+)
 from flycamd import fileio
 
 logger = logging.getLogger(__name__)
@@ -145,6 +151,40 @@ def write_results(out_dir: Path, result: BenchmarkResult, meta: dict[str, Any]) 
     return rows
 
 
+def _path_signature(record: dict[str, Any]) -> tuple:
+    """What must repeat exactly between repeats of a run: every frame's box, ok and confidence."""
+    return tuple((tuple(r[1:5]), r[5], r[6]) for r in record["trajectory"])
+
+
+def summary_rows(result: BenchmarkResult, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Result rows for the summaries: res = the --res entry that produced the run, plus each run's
+    long-term data (so summary rows aggregate LT-Pr/Re/F the VOT way) and whether its trajectory
+    differs from the other runs of the same clip, size, tracker and protocol."""
+    first: dict[tuple, tuple] = {}
+    differs: dict[tuple, bool] = {}
+    for record, job in zip(result.records, result.jobs, strict=True):
+        group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
+        sig = _path_signature(record)
+        if first.setdefault(group, sig) != sig:
+            differs[group] = True
+    out = []
+    for row, record, job in zip(rows, result.records, result.jobs, strict=True):
+        group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
+        size, native = (job.width, job.height), (job.clip.width, job.clip.height)
+        gt, hyp = trajectory_from_rows(record["trajectory"]).scored(
+            scale_ground_truth(job.clip.ground_truth, native, size))
+        out.append({**row, "res": job.res_group or row["res"],
+                    report.LONG_TERM_KEY: metrics.long_term_data(gt, hyp),
+                    report.DIFFERS_KEY: differs.get(group, False)})
+    return out
+
+
+def differing_runs(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """'clip@res tracker' of every job whose repeated runs gave different trajectories."""
+    return list(dict.fromkeys(f"{r['clip']}@{r['res']} {r['tracker']}" for r in rows
+                              if r.get(report.DIFFERS_KEY)))
+
+
 def write_trajectories(out_dir: Path, result: BenchmarkResult) -> None:
     """trajectories/<clip>__<res>__<tracker>__<protocol>__<run>.csv for every run."""
     folder = out_dir / "trajectories"
@@ -173,8 +213,6 @@ def mean_curves(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, tuple[
 
 def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]], records: Sequence[dict[str, Any]]) -> str:
     """Summary tables (Markdown + CSV) and, if matplotlib is installed, the PNG plots; the tracker table."""
-    from benchmark import report
-
     table = report.write_tables(list(rows), out_dir)
     try:
         import matplotlib  # noqa: F401

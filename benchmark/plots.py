@@ -48,10 +48,34 @@ def _save(fig: Any, path: str | Path) -> None:
     logger.info("wrote %s", path)
 
 
+def _group_label(group: object) -> str:
+    """Legend text of a summary group: 'native', '640 px', 'native on the 640 px clips', 'mean'."""
+    text = str(group)
+    if group == ALL:
+        return "mean of all runs"
+    if "@" in text:
+        res, _, clips = text.partition("@")
+        return f"{res} on the {clips} px clips"
+    return text if not text.isdigit() else f"{text} px"
+
+
+LOG_METRICS = frozenset({"fps"})  # spans orders of magnitude (KCF ~1000 fps, CSRT ~40): log axis
+
+
 def plot_metric_grid(
     rows: Sequence[Mapping[str, object]], path: str | Path, metrics: Sequence[str] = GRID_METRICS
 ) -> None:
-    """One bar chart per metric: per tracker, a bar per resolution and one for the tracker mean."""
+    """One bar chart per metric: per tracker, a bar per resolution group and one for the tracker mean.
+
+    The groups are the summary's rows, so a resolution that covers fewer clips than `native` has the
+    `native@RES` bar (native on the same clips) beside it. FPS is drawn on a log axis.
+    """
+    _save(metric_grid_figure(rows, path, metrics), path)
+
+
+def metric_grid_figure(rows: Sequence[Mapping[str, object]], path: str | Path = "",
+                       metrics: Sequence[str] = GRID_METRICS) -> Any:
+    """The figure of `plot_metric_grid` (one axis per metric, in order), not saved."""
     summary = summary_by_tracker(rows)
     if not summary:
         raise FlycamError(f"plot {path}: no result rows to plot")
@@ -66,17 +90,19 @@ def plot_metric_grid(
     for ax, metric in zip(axes, metrics, strict=False):
         for j, group in enumerate(groups):
             heights = [value.get((t, group), {}).get(metric, math.nan) for t in trackers]
-            label = "mean" if group == ALL else f"{group} px"
+            label = _group_label(group)
             ax.bar(x + (j - (len(groups) - 1) / 2) * width, heights, width, label=label, color=f"C{j}")
-        ax.set_title(DEFINITIONS[metric].header, fontsize=10)
+        ax.set_title(DEFINITIONS[metric].header + (" (log)" if metric in LOG_METRICS else ""), fontsize=10)
+        if metric in LOG_METRICS:
+            ax.set_yscale("log")
         ax.set_xticks(x, trackers, rotation=45, ha="right", fontsize=8)
         ax.tick_params(axis="y", labelsize=8)
         ax.grid(axis="y", alpha=0.3)
     for ax in axes[len(metrics) :]:
         ax.set_visible(False)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncols=len(groups), title="resolution")
-    _save(fig, path)
+    fig.legend(handles, labels, loc="outside upper center", ncols=min(len(groups), 4), title="resolution")
+    return fig
 
 
 def _fmt(value: float) -> str:

@@ -82,12 +82,53 @@ def test_native_group_first_then_widths_then_other_names() -> None:
 
 def test_summary_by_clip_by_hand() -> None:
     got = summary_by_clip(ROWS)
-    assert [(r["clip"], r["tracker"], r["n_runs"]) for r in got] == [
-        ("c1", "kcf", 2), ("c1", "csrt", 2), ("c2", "kcf", 2),
+    # one row per clip, resolution and tracker (resolutions are not merged)
+    assert [(r["clip"], r["res"], r["tracker"], r["n_runs"]) for r in got] == [
+        ("c1", 1280, "kcf", 1), ("c1", 640, "kcf", 1), ("c1", 640, "csrt", 1), ("c1", 1280, "csrt", 1),
+        ("c2", 1280, "kcf", 1), ("c2", 640, "kcf", 1),
     ]  # fmt: skip
-    # c1 kcf: (0.5 + 0.1) / 2; c1 csrt: (0.9 + 0.6) / 2; c2 kcf: (0.7 + 0.3) / 2
-    assert [r["sota"] for r in got] == pytest.approx([0.3, 0.75, 0.5])
-    assert math.isnan(got[0]["precision"]) and got[2]["precision"] == pytest.approx(0.4)
+    assert [r["sota"] for r in got] == pytest.approx([0.5, 0.1, 0.9, 0.6, 0.7, 0.3])
+    assert math.isnan(got[0]["precision"]) and got[4]["precision"] == pytest.approx(0.4)
+
+
+def test_a_group_with_fewer_clips_gets_the_native_result_on_the_same_clips() -> None:
+    # 640 holds only c2 (c1 is narrower than 640 px); native holds c1 and c2.
+    rows = [row("c1", "native", "csrt", sota=0.2), row("c2", "native", "csrt", sota=0.8),
+            row("c2", "640", "csrt", sota=0.7)]
+    got = summary_by_tracker(rows)
+    assert [(r["res"], r["n_clips"], r["n_runs"]) for r in got] == [
+        ("native", 2, 2), (640, 1, 1), ("native@640", 1, 1), ("all", 2, 3)]
+    assert [r["sota"] for r in got] == pytest.approx([0.5, 0.7, 0.8, 1.7 / 3])
+    # the same clip set everywhere: no extra row
+    same = [row("c2", "native", "csrt", sota=0.8), row("c2", "640", "csrt", sota=0.7)]
+    assert [r["res"] for r in summary_by_tracker(same)] == ["native", 640, "all"]
+
+
+def test_repeated_runs_report_their_spread_and_the_differing_ones() -> None:
+    rows = [row("c1", "native", "mil", run=1, sota=0.4), row("c2", "native", "mil", run=1, sota=0.6),
+            row("c1", "native", "mil", run=2, sota=0.1, _differs=True),
+            row("c2", "native", "mil", run=2, sota=0.6)]
+    got = summary_by_tracker(rows)[0]
+    # per run number, the mean over the clips: run 1 0.5, run 2 0.35 -> std 0.075, min 0.35, max 0.5
+    assert got["sota"] == pytest.approx(0.425)
+    assert (got["sota_std"], got["sota_min"], got["sota_max"]) == pytest.approx((0.075, 0.35, 0.5))
+    assert got["recall_std"] == 0.0 and got["n_differ"] == 1
+    md = format_markdown_table([got], report.CONSOLE_COLUMNS)
+    assert "0.425 ±0.075" in md and md.splitlines()[0].endswith("| n_differ |")
+    assert "sota_std" not in summary_by_tracker(rows[:2])[0]  # one run: no spread
+
+
+def test_summary_long_term_is_the_vot_aggregate_when_runs_carry_their_data() -> None:
+    from benchmark.metrics import LongTermData, long_term_aggregate
+
+    a, b = LongTermData((0.9, 0.5), (1.0, 0.4), 2), LongTermData((0.7,), (0.0,), 2)
+    rows = [row("c1", "native", "vit", lt_f=0.7, _long_term=a), row("c2", "native", "vit", lt_f=0.0,
+                                                                    _long_term=b)]
+    got = summary_by_tracker(rows)[0]
+    assert (got["lt_pr"], got["lt_re"], got["lt_f"]) == pytest.approx(long_term_aggregate([a, b]))
+    assert got["lt_f"] == pytest.approx(0.4)  # not the mean of the runs' own values, 0.35
+    rows[1].pop("_long_term")  # rows read back from results.csv: the mean of the runs' values
+    assert summary_by_tracker(rows)[0]["lt_f"] == pytest.approx(0.35)
 
 
 def test_bad_rows_name_the_row_and_key() -> None:
@@ -119,24 +160,23 @@ def test_write_tables(tmp_path: Path) -> None:
         "summary_clip.csv", "summary_clip.md", "summary_tracker.csv", "summary_tracker.md",
     ]  # fmt: skip
     full = (out / "summary_tracker.md").read_text(encoding="utf-8")
-    # the terminal table is the short one; the file has every metric
-    assert md.splitlines()[0].count("|") == len(CONSOLE_COLUMNS) + 1
-    assert full.splitlines()[0].count("|") == 3 + len(METRIC_COLUMNS) + 1
-    assert [line.split("|")[1:3] for line in md.splitlines()] == [line.split("|")[1:3]
-                                                                 for line in full.splitlines()]
+    # the Markdown table (and the terminal's) has the key metrics; the CSV has every metric
+    assert md == full
+    assert md.splitlines()[0].count("|") == len(CONSOLE_COLUMNS) + 1 < 20
     lines = full.splitlines()
-    assert "SOTA ↑" in lines[0] and "FPF ↓" in lines[0] and "SOTP ↓" in lines[0]
+    assert "SOTA ↑" in lines[0] and "FPF ↓" in lines[0] and "Coverage ↑" in lines[0]
     assert len(lines) == 2 + 6  # header, separator, 6 summary rows
-    assert lines[3].startswith("| kcf | 640 | 2 |")
+    assert lines[3].startswith("| kcf | 640 | 2 | 2 |")
     with (out / "summary_tracker.csv").open(newline="", encoding="utf-8") as fh:
         table = list(csv.DictReader(fh))
-    assert list(table[0]) == ["tracker", "res", "n_runs", *METRIC_COLUMNS]
+    assert list(table[0]) == ["tracker", "res", "n_clips", "n_runs", *METRIC_COLUMNS, "n_differ"]
     assert [r["res"] for r in table] == ["1280", "640", "all", "1280", "640", "all"]
     assert float(table[2]["sota"]) == pytest.approx(0.4) and table[1]["precision"] == ""
     with (out / "summary_clip.csv").open(newline="", encoding="utf-8") as fh:
         clip = list(csv.DictReader(fh))
-    assert [(r["clip"], r["tracker"]) for r in clip] == [("c1", "kcf"), ("c1", "csrt"), ("c2", "kcf")]
-    assert "| c1 | csrt | 2 |" in (out / "summary_clip.md").read_text(encoding="utf-8")
+    assert [(r["clip"], r["res"], r["tracker"]) for r in clip][:3] == [
+        ("c1", "1280", "kcf"), ("c1", "640", "kcf"), ("c1", "640", "csrt")]
+    assert "| c1 | 640 | csrt | 1 |" in (out / "summary_clip.md").read_text(encoding="utf-8")
 
 
 def test_metrics_doc_is_up_to_date() -> None:
@@ -168,6 +208,19 @@ def test_plot_metric_grid(tmp_path: Path) -> None:
     # figsize (3.2 * 5, 2.6 * rows + 0.6) inches at 100 dpi
     assert image.shape[:2] == (round((2.6 * n_rows + 0.6) * 100), 3.2 * GRID_COLUMNS * 100)
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+
+
+def test_metric_grid_fps_on_a_log_axis_and_native_on_the_same_clips() -> None:
+    from benchmark.plots import GRID_METRICS, metric_grid_figure
+
+    rows = [row("c1", "native", "kcf", fps=1000.0), row("c2", "native", "kcf", fps=900.0),
+            row("c2", "640", "kcf", fps=3000.0), row("c1", "native", "csrt", fps=40.0)]
+    fig = metric_grid_figure(rows)
+    axes = fig.axes
+    assert axes[GRID_METRICS.index("fps")].get_yscale() == "log"
+    assert axes[GRID_METRICS.index("sota")].get_yscale() == "linear"
+    labels = axes[0].get_legend_handles_labels()[1]
+    assert labels == ["native", "640 px", "native on the 640 px clips", "mean of all runs"]
 
 
 def test_plot_curves(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from flycamd.synthetic import SyntheticScene
 ISSUE_COLUMNS = (
     "clip,res,tracker,protocol,run,t_iou,t_dist,n_frames,n_objects,n_match,tp,fp,fn,tn,sotp,sota,recall,"
     "precision,fpf,sodp,completeness,mt,pt,ml,fm,frag,fps,tr,auc,p20,np20,lt_pr,lt_re,lt_f"
+    ",coverage,mt_cov,pt_cov,ml_cov"  # CLEAR-MOT's coverage, after the study's columns (issue 10)
 )
 
 COUNTS = {"updates": 0, "frames_calls": 0}
