@@ -72,8 +72,9 @@ def test_otb_boxes_are_shifted_to_zero_based(clips: dict[str, Clip]) -> None:
 
 def test_tld_corners_to_zero_based_box(clips: dict[str, Clip]) -> None:
     jumping = clips["02_jumping"].ground_truth
-    assert_box(jumping[0].box, 146, 109, 33, 32)  # line 1: 147,110,180,142
-    assert_box(jumping[1].box, 147.99, 113.07, 33.02, 32.02)  # line 2: 148.99,114.07,182.01,146.09
+    # inclusive corners (OpenTLD bb_width.m: x2 - x1 + 1)
+    assert_box(jumping[0].box, 146, 109, 34, 33)  # line 1: 147,110,180,142
+    assert_box(jumping[1].box, 147.99, 113.07, 34.02, 33.02)  # line 2: 148.99,114.07,182.01,146.09
 
 
 def test_tld_absent_spans(clips: dict[str, Clip]) -> None:
@@ -85,12 +86,12 @@ def test_tld_absent_spans(clips: dict[str, Clip]) -> None:
 
 
 def test_tld_boxes_past_the_border_are_clipped(clips: dict[str, Clip]) -> None:
-    # pedestrian2 line 67: 146.17,192.79,168.14,246.73 -> bottom 245.73 clipped to 240
-    assert_box(clips["04_pedestrian2"].ground_truth[66].box, 145.17, 191.79, 21.97, 48.21)
-    # pedestrian2 line 164: 72,199,94,253 -> 71,198..252, clipped to 240
-    assert_box(clips["04_pedestrian2"].ground_truth[163].box, 71, 198, 22, 42)
-    # car line 31: -15.651,121.3,74.457,160.35 -> left -16.651 clipped to 0
-    assert_box(clips["06_car"].ground_truth[30].box, 0, 120.3, 73.457, 39.05)
+    # pedestrian2 line 67: 146.17,192.79,168.14,246.73 -> bottom edge 246.73 clipped to 240
+    assert_box(clips["04_pedestrian2"].ground_truth[66].box, 145.17, 191.79, 22.97, 48.21)
+    # pedestrian2 line 164: 72,199,94,253 -> x 71..94 (w 23), y 198..253 clipped to 240
+    assert_box(clips["04_pedestrian2"].ground_truth[163].box, 71, 198, 23, 42)
+    # car line 31: -15.651,121.3,74.457,160.35 -> left -16.651 clipped to 0, right edge 74.457
+    assert_box(clips["06_car"].ground_truth[30].box, 0, 120.3, 74.457, 40.05)
 
 
 def test_flycam_csv_relative_to_pixels(clips: dict[str, Clip]) -> None:
@@ -110,12 +111,20 @@ def test_flycam_csv_agrees_with_otb_copy_of_the_same_sequence(clips: dict[str, C
         assert_box(a.box, b.box.x, b.box.y, b.box.w, b.box.h, tol=1e-3)
 
 
-def test_flycam_csv_agrees_with_tld_copy_of_pedestrian2(clips: dict[str, Clip]) -> None:
-    # Independent check of the TLD corner convention and of clipping (the CSV boxes are not clipped).
-    for a, b in zip(clips["Pedestrian2"].ground_truth, clips["04_pedestrian2"].ground_truth, strict=True):
+def test_flycam_csv_copy_of_pedestrian2_is_one_pixel_narrower_than_opentld(clips: dict[str, Clip]) -> None:
+    # The FlyCam CSV copy in seedfmt/ was made with w = x2 - x1; OpenTLD's own code (bb_width.m) reads
+    # the corners as inclusive pixels, w = x2 - x1 + 1. Same corner, one pixel less on each side, except
+    # where the TLD box reaches the frame border (clipped there).
+    tld_clip = clips["04_pedestrian2"]
+    for a, b in zip(clips["Pedestrian2"].ground_truth, tld_clip.ground_truth, strict=True):
         assert a.visibility is b.visibility
-        if b.box is not None:
-            assert_box(a.box, b.box.x, b.box.y, b.box.w, b.box.h, tol=1e-3)
+        if b.box is None:
+            continue
+        assert_box(a.box, b.box.x, b.box.y, a.box.w, a.box.h, tol=1e-3)
+        if b.box.x + b.box.w < tld_clip.width - 1e-3:
+            assert abs(b.box.w - a.box.w - 1) < 1e-3
+        if b.box.y + b.box.h < tld_clip.height - 1e-3:
+            assert abs(b.box.h - a.box.h - 1) < 1e-3
 
 
 def test_video_frame_count_by_decoding_not_metadata(clips: dict[str, Clip]) -> None:

@@ -396,7 +396,9 @@ def test_resolve_inputs_folder_of_clips_and_duplicate_names(tmp_path: Path) -> N
 
 
 def test_box_conversion_matches_core_box(tmp_path: Path) -> None:
-    # TLD corners 1-based (11.5, 21.5)-(31.5, 41.5) -> the same box as Box.from_corners on 0-based corners
+    # TLD corners are inclusive 1-based pixels (OpenTLD bb_width.m: x2 - x1 + 1): (11.5, 21.5)-(31.5, 41.5)
+    # covers 0-based (10.5, 20.5) up to the far edge of pixel 30.5, i.e. 31.5
     tld(tmp_path / "t", "11.5,21.5,31.5,41.5\n" * 3)
     gt = open_clip(tmp_path / "t").ground_truth[0]
-    assert gt.box == Box.from_corners(10.5, 20.5, 30.5, 40.5).clipped(W, H)
+    assert gt.box == Box.from_corners(10.5, 20.5, 31.5, 41.5).clipped(W, H)
+    assert (gt.box.w, gt.box.h) == (21.0, 21.0)

@@ -1,8 +1,10 @@
 """TLD layout: a folder with one video file and `gt.txt`.
 
-Rows are `x1,y1,x2,y2` corners (left, top, right, bottom), float, 1-based pixels (MATLAB); both
-corners are shifted by -1 to 0-based pixels, so w = x2 - x1 and h = y2 - y1. `NaN,NaN,NaN,NaN` means
-the target is absent. There is one row per decoded frame (frames counted by decoding).
+Rows are `x1,y1,x2,y2` corners (left, top, right, bottom), float, 1-based pixels (MATLAB), and the
+corners are *inclusive* pixels, as the TLD authors' own code reads them (OpenTLD `bb_width.m`:
+`bb(3,:) - bb(1,:) + 1`; `bb_overlap.cpp` likewise adds 1): the box covers pixels x1..x2, so it is
+`x = x1 - 1` (0-based), `w = x2 - x1 + 1`, and the same for y and h. `NaN,NaN,NaN,NaN` means the target
+is absent. There is one row per decoded frame (frames counted by decoding).
 """
 
 from __future__ import annotations
@@ -44,6 +46,6 @@ def read(path: Path, folder: Path) -> Clip:
         x1, y1, x2, y2 = parse_numbers(fields, where, (4,), "x1,y1,x2,y2")
         if x2 < x1 or y2 < y1:
             raise DataError(f"{where}: negative box size (x2 < x1 or y2 < y1)")
-        gt.append(gt_frame([x1 - 1, y1 - 1, x2 - x1, y2 - y1], info.width, info.height, where))
+        gt.append(gt_frame([x1 - 1, y1 - 1, x2 - x1 + 1, y2 - y1 + 1], info.width, info.height, where))
     return Clip(name=folder.name, path=path, fmt="tld", ground_truth=gt, width=info.width, height=info.height,
                 fps=info.fps, video=video, gt_files=(gt_path,))
