@@ -10,6 +10,7 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 
 from flycamd import __version__
 from flycamd.errors import FlycamError
@@ -35,8 +36,23 @@ def _top_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"flycamd {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true", help="info logging")
     parser.add_argument("command", choices=sorted(COMMANDS), metavar="COMMAND")
     return parser
+
+
+GLOBAL_FLAGS = {"-v": "verbose", "--verbose": "verbose", "--debug": "debug"}
+
+
+def _split_global(argv: list[str]) -> tuple[dict[str, bool], list[str]]:
+    """Global flags given before the command (`flycamd -v benchmark ...`), and the rest of argv."""
+    flags = {"verbose": False, "debug": False}
+    i = 0
+    while i < len(argv) and argv[i] in GLOBAL_FLAGS:
+        flags[GLOBAL_FLAGS[argv[i]]] = True
+        i += 1
+    return flags, argv[i:]
 
 
 def build_parser(command: str) -> argparse.ArgumentParser:
@@ -53,18 +69,20 @@ def build_parser(command: str) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `flycamd` console script."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    flags, argv = _split_global(list(sys.argv[1:] if argv is None else argv))
     if not argv or argv[0] not in COMMANDS:
         _top_parser().parse_args(argv[:1] or ["--help"])
         return 2
     args = build_parser(argv[0]).parse_args(argv[1:])
+    args.debug = args.debug or flags["debug"]  # -v / --debug work before and after the command
+    args.verbose = args.verbose or flags["verbose"]
     level = logging.DEBUG if args.debug else logging.INFO if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return int(args._main(args) or 0)
     except FlycamError as exc:
-        if args.debug:
-            raise
+        if args.debug:  # the traceback, then the same one line and the same exit code
+            traceback.print_exc(file=sys.stderr)
         print(f"flycamd {argv[0]}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
