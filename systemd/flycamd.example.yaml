@@ -14,6 +14,8 @@ source:
   reconnect_initial_s: 0.5
   # longest wait between reconnection attempts (doubling backoff) (>= 0.1; <= 600)
   reconnect_max_s: 10.0
+  # a live source that cannot be opened at start-up for this long ends the daemon with one line and exit code 2; 0 = keep retrying (what a drone's own camera needs) (>= 0; <= 86400)
+  give_up_s: 0.0
 # shared-memory frame ring
 ring:
   # frame slots in shared memory (bounds how far back latency compensation can go) (>= 4; <= 1024)

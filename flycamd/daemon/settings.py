@@ -41,6 +41,13 @@ class SourceSettings:
     reconnect_max_s: float = opt(
         10.0, "longest wait between reconnection attempts (doubling backoff)", min=0.1, max=600
     )
+    give_up_s: float = opt(
+        0.0,
+        "a live source that cannot be opened at start-up for this long ends the daemon with one line and "
+        "exit code 2; 0 = keep retrying (what a drone's own camera needs)",
+        min=0,
+        max=86400,
+    )
 
     def validate(self) -> None:
         """Backoff bounds must be ordered."""

@@ -11,6 +11,7 @@ SIGHUP reloads the config and restarts the pipeline without exiting.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import signal
@@ -434,14 +435,20 @@ class Supervisor:
 
     # --- pipeline ------------------------------------------------------------------------------
     def _wait_for_source(self) -> SourceInfo | None:
-        """Probe the source; a live source that is not there yet is retried (with backoff) until stop."""
+        """Probe the source; a live source that is not there yet is retried (with backoff) until stop,
+        or until `source.give_up_s` (if set) has passed: then a FlycamError (exit code 2)."""
         backoff = self.cfg.source.reconnect_initial_s
+        give_up_s = self.cfg.source.give_up_s
+        deadline = time.monotonic() + give_up_s if give_up_s > 0 else math.inf
         while not self._stop_requested:
             try:
                 return probe_source(self.cfg)
             except SourceLost as exc:
                 if not is_live_spec(self.cfg.source.spec):
                     raise
+                if time.monotonic() >= deadline:
+                    raise FlycamError(f"source {self.cfg.source.spec}: not reachable for {give_up_s:g} s "
+                                      f"(source.give_up_s): {exc}") from None
                 self._status = f"waiting for source: {exc}"
                 logger.warning("%s; retrying in %.1f s", exc, backoff)
                 end = time.monotonic() + backoff
