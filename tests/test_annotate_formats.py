@@ -155,8 +155,8 @@ def test_cvat_import_interpolates_between_keyframes(tmp_path: Path):
     ("frame;x1;y1;w;h\n1;0.1;0.1;0.1\n", "4 fields, expected 5"),
     ("frame;x1;y1;w;h\n1;0.1;0.1;0.1;abc\n", "h 'abc' is not a number"),
     ("frame;x1;y1;w;h;source\n1;0.1;0.1;0.1;0.1;robot\n", "source 'robot'"),
-    ("frame;x1;y1;w;h\n9;0.1;0.1;0.1;0.1\n", "frame 9 is outside 1..3"),
-    ("frame;x1;y1;w;h\n1;0.1;0.1;0.1;0.1\n1;0.1;0.1;0.1;0.1\n", "appears twice"),
+    ("frame;x1;y1;w;h\n9;0.1;0.1;0.1;0.1\n", "frame 9 is past the end of the clip \\(3 frames"),
+    ("frame;x1;y1;w;h\n1;0.1;0.1;0.1;0.1\n1;0.1;0.1;0.1;0.1\n", "frame 1 already given on line 2"),
     ("x;y\n", "expected header"),
 ])
 def test_flycam_csv_errors_name_file_and_line(tmp_path: Path, text: str, message: str):

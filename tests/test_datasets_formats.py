@@ -189,11 +189,11 @@ def test_detector_csv_takes_the_most_confident_person(tmp_path: Path) -> None:
 def test_flycam_csv_with_annotation_tool_columns(tmp_path: Path) -> None:
     video = flycam(tmp_path, "\n".join([
         "frame,x1,y1,w,h,source,visibility,flag",
-        "1,0.25,0.5,0.25,0.25,manual,visible,",
-        "2,,,,,manual,occluded,",
+        "1,0.25,0.5,0.25,0.25,human,visible,",
+        "2,,,,,human,occluded,",
         "3,0.25,0.5,0.25,0.25,interpolated,occluded,check",
-        "4,,,,,manual,absent,",
-        "5,1.5,1.5,0.1,0.1,manual,,",  # entirely outside -> absent
+        "4,,,,,human,absent,",
+        "5,1.5,1.5,0.1,0.1,human,,",  # entirely outside -> absent
     ]) + "\n")
     clip = open_clip(tmp_path / "clip.csv")
     assert (clip.fmt, clip.path, clip.video) == ("flycam-csv", tmp_path / "clip.csv", video)

@@ -16,21 +16,21 @@ from __future__ import annotations
 
 import enum
 import logging
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from benchmark.datasets.clip import parse_float, parse_int
-from flycamd import fileio
+from flycamd import fileio, gt_formats
 from flycamd.core import Box, GroundTruthFrame, Visibility
 from flycamd.errors import DataError
 
 logger = logging.getLogger(__name__)
 
-CSV_COLUMNS = ("frame", "x1", "y1", "w", "h", "source", "visibility", "flag")
-FLAG_SEPARATOR = "|"
+parse_float, parse_int = gt_formats.parse_float, gt_formats.parse_int
+
+CSV_COLUMNS = (*gt_formats.FLYCAM_COLUMNS, *gt_formats.FLYCAM_OPTIONAL_COLUMNS)
+FLAG_SEPARATOR = gt_formats.FLAG_SEPARATOR
 
 
 class Source(enum.StrEnum):
@@ -98,23 +98,12 @@ class Annotation:
 
 
 # --- helpers ------------------------------------------------------------------------------------
+# The text formats are parsed and written by flycamd.gt_formats (the one reader and writer of each,
+# shared with the benchmark's clip readers); this module turns their rows into AnnotatedFrames.
 
 
 def _read_lines(path: Path) -> list[str]:
-    try:
-        return Path(path).read_text(encoding="utf-8-sig").splitlines()
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read as text: {exc}") from exc
-
-
-def _frame_number(text: str, where: str, n_frames: int | None) -> int:
-    frame = parse_int(text, where, "frame")
-    if frame < 1 or (n_frames is not None and frame > n_frames):
-        limit = f"1..{n_frames}" if n_frames is not None else ">= 1"
-        raise DataError(f"{where}: frame {frame} is outside {limit}")
-    return frame
+    return gt_formats.read_text(path).splitlines()
 
 
 def _make_frame(box: Box | None, visibility: Visibility, source: Source, flags: tuple[str, ...],
@@ -134,15 +123,8 @@ def _fill(n_frames: int, given: dict[int, AnnotatedFrame], default: AnnotatedFra
 
 def write_flycam_csv(annotation: Annotation, path: Path) -> None:
     """Write the FlyCam CSV `frame;x1;y1;w;h;source;visibility;flag`, one row per frame (atomic)."""
-    lines = [";".join(CSV_COLUMNS)]
-    for i, frame in enumerate(annotation.frames, start=1):
-        if frame.box is None:
-            coords = ["", "", "", ""]
-        else:
-            coords = [f"{v:.6f}" for v in frame.box.to_relative(annotation.width, annotation.height)]
-        lines.append(";".join([str(i), *coords, frame.source.value, frame.visibility.value,
-                               FLAG_SEPARATOR.join(frame.flags)]))
-    fileio.write_atomic(path, "\n".join(lines) + "\n")
+    rows = [(f.box, f.visibility, f.source.value, f.flags) for f in annotation.frames]
+    gt_formats.write_flycam_csv(rows, annotation.width, annotation.height, Path(path))
 
 
 def read_flycam_csv(path: Path, width: int, height: int, n_frames: int | None = None,
@@ -152,61 +134,15 @@ def read_flycam_csv(path: Path, width: int, height: int, n_frames: int | None = 
     Frames without a row are absent (source human); `n_frames` defaults to the file's highest frame.
     """
     path = Path(path)
-    lines = _read_lines(path)
-    rows = [(no, line) for no, line in enumerate(lines, start=1) if line.strip()]
-    if not rows:
-        raise DataError(f"{path}: empty file (expected header frame;x1;y1;w;h)")
-    delimiter = ";" if ";" in rows[0][1] else ","
-    header = [c.strip().lower() for c in rows[0][1].split(delimiter)]
-    if header[:5] != list(CSV_COLUMNS[:5]):
-        raise DataError(f"{path}:{rows[0][0]}: expected header starting frame;x1;y1;w;h, got {rows[0][1]!r}")
-    unknown = [c for c in header[5:] if c not in CSV_COLUMNS[5:]]
-    if unknown or len(set(header)) != len(header):
-        raise DataError(f"{path}:{rows[0][0]}: bad extra columns {header[5:]}; "
-                        "allowed: source, visibility, flag")
-    col = {name: i for i, name in enumerate(header)}
-    given: dict[int, AnnotatedFrame] = {}
-    for line_no, line in rows[1:]:
-        where = f"{path}:{line_no}"
-        fields = [f.strip() for f in line.split(delimiter)]
-        if len(fields) != len(header):
-            raise DataError(f"{where}: {len(fields)} fields, expected {len(header)} "
-                            f"({delimiter.join(header)})")
-        frame_no = _frame_number(fields[0], where, n_frames)
-        if frame_no in given:
-            raise DataError(f"{where}: frame {frame_no} appears twice")
-        given[frame_no] = _csv_frame(fields, col, width, height, where)
+    table = gt_formats.read_flycam_csv(path, width, height, n_frames)
+    if table.kind != "flycam-csv":
+        raise DataError(f"{path}: a detector CSV (clip,frame,class_id,...), not FlyCam ground truth "
+                        "(frame;x1;y1;w;h)")
+    given = {row.frame: _make_frame(row.box, row.visibility, Source(row.source or Source.HUMAN),
+                                    row.flags, row.where) for row in table.rows}
     total = n_frames if n_frames is not None else max(given, default=0)
     frames = _fill(total, given, AnnotatedFrame.absent(Source.HUMAN))
     return Annotation(name or path.stem, width, height, frames)
-
-
-def _csv_frame(fields: list[str], col: dict[str, int], width: int, height: int, where: str) -> AnnotatedFrame:
-    coords = fields[1:5]
-    box = None
-    if any(coords):
-        if not all(coords):
-            raise DataError(f"{where}: a row needs all of x1, y1, w, h or none")
-        rel = [parse_float(t, where, n) for t, n in zip(coords, CSV_COLUMNS[1:5], strict=True)]
-        if any(math.isnan(v) for v in rel):
-            raise DataError(f"{where}: NaN coordinate (leave x1..h empty for no box)")
-        if rel[2] < 0 or rel[3] < 0:
-            raise DataError(f"{where}: negative w or h")
-        box = Box.from_relative(*rel, width, height)
-    text = fields[col["visibility"]].lower() if "visibility" in col else ""
-    try:
-        visibility = Visibility(text) if text else (Visibility.VISIBLE if box else Visibility.ABSENT)
-    except ValueError:
-        raise DataError(f"{where}: visibility {text!r} is not visible, occluded or absent") from None
-    text = fields[col["source"]].lower() if "source" in col else ""
-    try:
-        source = Source(text) if text else Source.HUMAN
-    except ValueError:
-        choices = ", ".join(s.value for s in Source)
-        raise DataError(f"{where}: source {text!r} is not one of {choices}") from None
-    flag_text = fields[col["flag"]] if "flag" in col else ""
-    flags = tuple(f for f in flag_text.split(FLAG_SEPARATOR) if f)
-    return _make_frame(box, visibility, source, flags, where)
 
 
 # --- OTB ----------------------------------------------------------------------------------------
@@ -214,32 +150,18 @@ def _csv_frame(fields: list[str], col: dict[str, int], width: int, height: int, 
 
 def write_otb(annotation: Annotation, path: Path) -> None:
     """Write OTB `groundtruth_rect.txt`: `x,y,w,h` 1-based pixels per frame, NaN x 4 without a box."""
-    lines = []
-    for frame in annotation.frames:
-        if frame.box is None:
-            lines.append("NaN,NaN,NaN,NaN")
-        else:
-            b = frame.box
-            lines.append(",".join(f"{v:.2f}" for v in (b.x + 1, b.y + 1, b.w, b.h)))
-    fileio.write_atomic(path, "\n".join(lines) + "\n")
+    gt_formats.write_otb([f.box for f in annotation.frames], Path(path))
 
 
 def read_otb(path: Path, width: int, height: int, name: str | None = None) -> Annotation:
     """Read an OTB/UAV123 `groundtruth_rect.txt` (1-based, `,`/tab/space separated); NaN/0-size = absent."""
     path = Path(path)
     frames = []
-    for line_no, line in enumerate(_read_lines(path), start=1):
-        if not line.strip():
-            continue
-        where = f"{path}:{line_no}"
-        parts = line.replace(",", " ").replace("\t", " ").split()
-        if len(parts) != 4:
-            raise DataError(f"{where}: {len(parts)} fields, expected x,y,w,h")
-        x, y, w, h = (parse_float(p, where, n) for p, n in zip(parts, ("x", "y", "w", "h"), strict=True))
-        if any(math.isnan(v) for v in (x, y, w, h)) or w <= 0 or h <= 0:
+    for row in gt_formats.read_otb(path):
+        if row.box is None or row.box.area <= 0:
             frames.append(AnnotatedFrame.absent(Source.HUMAN))
         else:
-            frames.append(_make_frame(Box(x - 1, y - 1, w, h), Visibility.VISIBLE, Source.HUMAN, (), where))
+            frames.append(_make_frame(row.box, Visibility.VISIBLE, Source.HUMAN, (), row.where))
     return Annotation(name or path.parent.name, width, height, frames)
 
 
@@ -248,45 +170,27 @@ def read_otb(path: Path, width: int, height: int, name: str | None = None) -> An
 
 def write_mot(annotation: Annotation, path: Path, track_id: int = 1, class_id: int = 1) -> None:
     """Write MOT-challenge ground truth `frame,id,x,y,w,h,1,class,visibility` (no row when absent)."""
-    lines = []
-    for i, frame in enumerate(annotation.frames, start=1):
-        if frame.box is None:
-            continue
-        vis = "1.0" if frame.visibility is Visibility.VISIBLE else "0.0"
-        b = frame.box
-        lines.append(f"{i},{track_id},{b.x + 1:.2f},{b.y + 1:.2f},{b.w:.2f},{b.h:.2f},1,{class_id},{vis}")
-    fileio.write_atomic(path, "\n".join(lines) + ("\n" if lines else ""))
+    gt_formats.write_mot([(f.box, f.visibility) for f in annotation.frames], Path(path), track_id, class_id)
 
 
 def read_mot(path: Path, width: int, height: int, n_frames: int, track_id: int | None = None,
              name: str | None = None) -> Annotation:
     """Read one object of a MOT `gt.txt` (the only id, or `track_id`); visibility ratio 0 = occluded."""
     path = Path(path)
-    rows = []
-    for line_no, line in enumerate(_read_lines(path), start=1):
-        if not line.strip():
-            continue
-        where = f"{path}:{line_no}"
-        parts = [p.strip() for p in line.split(",")]
-        if len(parts) < 6:
-            raise DataError(f"{where}: {len(parts)} fields, expected at least frame,id,x,y,w,h")
-        rows.append((where, parts))
-    ids = sorted({parse_int(p[1], w, "id") for w, p in rows})
+    rows = gt_formats.read_mot(path, n_frames)
+    ids = sorted({row.object_id for row in rows})
     if track_id is None:
         if len(ids) > 1:
             raise DataError(f"{path}: several object ids ({', '.join(map(str, ids))}); choose one")
         track_id = ids[0] if ids else 1
     given: dict[int, AnnotatedFrame] = {}
-    for where, parts in rows:
-        if parse_int(parts[1], where, "id") != track_id:
+    for row in rows:
+        if row.object_id != track_id:
             continue
-        frame_no = _frame_number(parts[0], where, n_frames)
-        if frame_no in given:
-            raise DataError(f"{where}: frame {frame_no} appears twice for id {track_id}")
-        x, y, w, h = (parse_float(p, where, n) for p, n in zip(parts[2:6], ("x", "y", "w", "h"), strict=True))
-        vis_ratio = parse_float(parts[8], where, "visibility") if len(parts) > 8 else 1.0
-        visibility = Visibility.VISIBLE if vis_ratio > 0 else Visibility.OCCLUDED
-        given[frame_no] = _make_frame(Box(x - 1, y - 1, w, h), visibility, Source.HUMAN, (), where)
+        if row.frame in given:
+            raise DataError(f"{row.where}: frame {row.frame} appears twice for id {track_id}")
+        visibility = Visibility.VISIBLE if row.visibility > 0 else Visibility.OCCLUDED
+        given[row.frame] = _make_frame(row.box, visibility, Source.HUMAN, (), row.where)
     frames = _fill(n_frames, given, AnnotatedFrame.absent(Source.HUMAN))
     return Annotation(name or path.stem, width, height, frames)
 

@@ -21,6 +21,13 @@ import numpy as np
 
 from flycamd.core import Box, GroundTruthFrame, Visibility
 from flycamd.errors import DataError
+from flycamd.gt_formats import (  # noqa: F401  (the readers' shared text helpers, re-exported here)
+    check_frame_number,
+    parse_float,
+    parse_int,
+    parse_numbers,
+    read_rows,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -174,48 +181,6 @@ def image_size(images: Sequence[Path]) -> tuple[int, int]:
 # --- annotation text ----------------------------------------------------------------------------
 
 
-def read_rows(path: Path, pattern: str = r"[,;\s]+") -> list[tuple[int, list[str]]]:
-    """Non-blank lines of a text file as (1-based line number, fields split on `pattern`); separators at
-    the start or end of a line are ignored."""
-    if not path.is_file():
-        raise DataError(f"{path}: missing file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read as text: {exc}") from exc
-    rows = []
-    for line_no, line in enumerate(text.splitlines(), start=1):
-        if line.strip():
-            rows.append((line_no, re.split(pattern, line.strip(" \t,;"))))
-    return rows
-
-
-def parse_float(text: str, where: str, what: str) -> float:
-    """A finite number or NaN; anything else is a DataError naming `where` (FILE:LINE) and `what`."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise DataError(f"{where}: {what} {text!r} is not a number") from None
-    if math.isinf(value):
-        raise DataError(f"{where}: {what} {text!r} is not finite")
-    return value
-
-
-def parse_int(text: str, where: str, what: str) -> int:
-    """An integer field (e.g. a frame number or a class id)."""
-    try:
-        return int(text)
-    except ValueError:
-        raise DataError(f"{where}: {what} {text!r} is not an integer") from None
-
-
-def parse_numbers(fields: Sequence[str], where: str, counts: Sequence[int], names: str) -> list[float]:
-    """Parse a row of numbers whose length must be one of `counts`; `names` describes the expected row."""
-    if len(fields) not in counts:
-        raise DataError(f"{where}: expected {names}, got {len(fields)} fields")
-    return [parse_float(text, where, f"field {i + 1}") for i, text in enumerate(fields)]
-
-
 def read_flags(path: Path, allowed: range, n_expected: int) -> list[int]:
     """Per-frame integer labels (one per line, or comma/space separated on one line), checked against
     `allowed` and the number of ground-truth rows."""
@@ -234,7 +199,7 @@ def read_flags(path: Path, allowed: range, n_expected: int) -> list[int]:
 # --- boxes and frame counts ---------------------------------------------------------------------
 
 
-def gt_frame(values: Sequence[float] | None, width: int, height: int, where: str,
+def gt_frame(values: Sequence[float] | Box | None, width: int, height: int, where: str,
              visibility: Visibility = Visibility.VISIBLE) -> GroundTruthFrame:
     """Ground truth from an x, y, w, h box in 0-based native pixels (or None / all-NaN for no box).
 
@@ -244,6 +209,8 @@ def gt_frame(values: Sequence[float] | None, width: int, height: int, where: str
     if visibility is Visibility.ABSENT:
         return GroundTruthFrame.absent()
     box = None
+    if isinstance(values, Box):
+        values = (values.x, values.y, values.w, values.h)
     if values is not None:
         n_nan = sum(math.isnan(v) for v in values)
         if 0 < n_nan < len(values):
@@ -267,12 +234,3 @@ def check_row_count(gt_path: Path, n_rows: int, media: Path, n_frames: int) -> N
     if n_rows < n_frames:
         raise DataError(f"{gt_path}: {n_rows} ground-truth rows but {media} has {n_frames} frames; "
                         "expected one row per frame (trim the frames to the annotated span)")
-
-
-def check_frame_number(frame: int, n_frames: int, where: str, media: Path) -> None:
-    """A 1-based frame number must lie within the decoded frames."""
-    if frame < 1:
-        raise DataError(f"{where}: frame {frame} < 1 (frames are 1-based)")
-    if frame > n_frames:
-        raise DataError(f"{where}: frame {frame} is past the end of {media} ({n_frames} frames; "
-                        "ground truth longer than the video)")

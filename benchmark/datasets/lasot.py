@@ -11,17 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from flycamd.core import Visibility
+from flycamd.gt_formats import read_otb
 
-from .clip import (
-    Clip,
-    check_row_count,
-    gt_frame,
-    image_size,
-    list_images,
-    parse_numbers,
-    read_flags,
-    read_rows,
-)
+from .clip import Clip, check_row_count, gt_frame, image_size, list_images, read_flags
 from .otb import image_folder_fps
 
 GT_NAME = "groundtruth.txt"
@@ -41,21 +33,19 @@ def read(path: Path, folder: Path) -> Clip:
     images = list_images(folder / IMAGE_DIR)
     width, height = image_size(images)
     gt_path = folder / GT_NAME
-    rows = read_rows(gt_path)
+    rows = read_otb(gt_path)  # LaSOT's toolkit is OTB's: the same x,y,w,h 1-based rows
     check_row_count(gt_path, len(rows), folder / IMAGE_DIR, len(images))
     flag_files = [p for p in (folder / OCCLUSION_NAME, folder / OUT_OF_VIEW_NAME) if p.is_file()]
     occluded = _flags(folder / OCCLUSION_NAME, len(rows))
     out_of_view = _flags(folder / OUT_OF_VIEW_NAME, len(rows))
     gt = []
-    for i, (line_no, fields) in enumerate(rows):
-        where = f"{gt_path}:{line_no}"
-        x, y, w, h = parse_numbers(fields, where, (4,), "x,y,w,h")
+    for i, row in enumerate(rows):
         visibility = Visibility.VISIBLE
         if out_of_view is not None and out_of_view[i] == 1:
             visibility = Visibility.ABSENT
         elif occluded is not None and occluded[i] == 1:
             visibility = Visibility.OCCLUDED
-        gt.append(gt_frame([x - 1, y - 1, w, h], width, height, where, visibility))
+        gt.append(gt_frame(row.box, width, height, row.where, visibility))
     return Clip(name=folder.name, path=path, fmt="lasot", ground_truth=gt, width=width, height=height,
                 fps=image_folder_fps(folder), images=images, gt_files=(gt_path, *flag_files))
 

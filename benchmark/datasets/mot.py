@@ -12,28 +12,19 @@ from __future__ import annotations
 import configparser
 import logging
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 
 from flycamd.core import GroundTruthFrame, Visibility
 from flycamd.errors import DataError
+from flycamd.gt_formats import MotRow, read_mot
 
-from .clip import (
-    DEFAULT_IMAGE_FPS,
-    Clip,
-    check_frame_number,
-    gt_frame,
-    image_size,
-    list_images,
-    parse_float,
-    parse_int,
-    read_rows,
-)
+from .clip import DEFAULT_IMAGE_FPS, Clip, gt_frame, image_size, list_images
 
 logger = logging.getLogger(__name__)
 
 IMAGE_DIR = "img1"
 GT_PATHS = ("gt/gt.txt", "gt.txt")
-_COLUMNS = "frame,id,bb_left,bb_top,w,h[,conf,class,visibility]"
 
 
 def gt_path(folder: Path) -> Path | None:
@@ -61,27 +52,9 @@ def _fps(folder: Path) -> float:
     return rate
 
 
-def _parse(path: Path, n_frames: int, media: Path) -> list[tuple[str, int, int, list[float], float, float]]:
-    """(where, frame, id, [x, y, w, h] 1-based, conf flag, visibility) per row."""
-    parsed = []
-    for line_no, fields in read_rows(path, r"\s*,\s*|\s+"):
-        where = f"{path}:{line_no}"
-        if len(fields) < 6:
-            raise DataError(f"{where}: expected {_COLUMNS}, got {len(fields)} fields")
-        frame = parse_int(fields[0], where, "frame")
-        check_frame_number(frame, n_frames, where, media)
-        object_id = parse_int(fields[1], where, "id")
-        names = ("bb_left", "bb_top", "w", "h")
-        box = [parse_float(text, where, name) for text, name in zip(fields[2:6], names, strict=True)]
-        conf = parse_float(fields[6], where, "conf") if len(fields) > 6 else 1.0
-        visibility = parse_float(fields[8], where, "visibility") if len(fields) == 9 else 1.0
-        parsed.append((where, frame, object_id, box, conf, visibility))
-    return parsed
-
-
-def choose_object(rows: list[tuple[str, int, int, list[float], float, float]], path: Path) -> int:
+def choose_object(rows: Sequence[MotRow], path: Path) -> int:
     """The id present in the most frames among considered entries (conf != 0); smallest id on a tie."""
-    counts = Counter(object_id for _, _, object_id, _, conf, _ in rows if conf != 0)
+    counts = Counter(row.object_id for row in rows if row.conf != 0)
     if not counts:
         raise DataError(f"{path}: no ground-truth rows to be considered (all have conf flag 0)")
     return min(counts, key=lambda object_id: (-counts[object_id], object_id))
@@ -94,23 +67,24 @@ def read(path: Path, folder: Path, object_id: int | None) -> Clip:
     gt_file = gt_path(folder)
     if gt_file is None:
         raise DataError(f"{folder}: missing file gt/gt.txt")
-    rows = _parse(gt_file, len(images), folder / IMAGE_DIR)
+    rows = read_mot(gt_file, len(images), folder / IMAGE_DIR)
     if object_id is None:
         object_id = choose_object(rows, gt_file)
-        n_present = len({frame for _, frame, oid, _, _, _ in rows if oid == object_id})
+        n_present = len({row.frame for row in rows if row.object_id == object_id})
         logger.info("%s: following MOT object id %d (present in %d of %d frames; "
                     "set object_id to choose another)", folder.name, object_id, n_present, len(images))
-    elif not any(oid == object_id for _, _, oid, _, _, _ in rows):
+    elif not any(row.object_id == object_id for row in rows):
         raise DataError(f"{gt_file}: object id {object_id} not found")
     gt = [GroundTruthFrame.absent()] * len(images)
     seen: dict[int, str] = {}
-    for where, frame, oid, (x, y, w, h), _, vis in rows:
-        if oid != object_id:
+    for row in rows:
+        if row.object_id != object_id:
             continue
-        if frame in seen:
-            raise DataError(f"{where}: object {oid} already has a box in frame {frame} ({seen[frame]})")
-        seen[frame] = where
-        visibility = Visibility.OCCLUDED if vis == 0 else Visibility.VISIBLE
-        gt[frame - 1] = gt_frame([x - 1, y - 1, w, h], width, height, where, visibility)
+        if row.frame in seen:
+            raise DataError(f"{row.where}: object {row.object_id} already has a box in frame {row.frame} "
+                            f"({seen[row.frame]})")
+        seen[row.frame] = row.where
+        visibility = Visibility.OCCLUDED if row.visibility == 0 else Visibility.VISIBLE
+        gt[row.frame - 1] = gt_frame(row.box, width, height, row.where, visibility)
     return Clip(name=folder.name, path=path, fmt="mot", ground_truth=gt, width=width, height=height,
                 fps=_fps(folder), images=images, gt_files=(gt_file,), hash_salt=f"object_id={object_id}")

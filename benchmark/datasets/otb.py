@@ -11,16 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .clip import (
-    DEFAULT_IMAGE_FPS,
-    Clip,
-    check_row_count,
-    gt_frame,
-    image_size,
-    list_images,
-    parse_numbers,
-    read_rows,
-)
+from flycamd.gt_formats import read_otb
+
+from .clip import DEFAULT_IMAGE_FPS, Clip, check_row_count, gt_frame, image_size, list_images
 
 GT_NAME = "groundtruth_rect.txt"
 IMAGE_DIR = "img"
@@ -43,12 +36,8 @@ def read(path: Path, folder: Path) -> Clip:
     images = list_images(folder / IMAGE_DIR)
     width, height = image_size(images)
     gt_path = folder / GT_NAME
-    rows = read_rows(gt_path)
+    rows = read_otb(gt_path)
     check_row_count(gt_path, len(rows), folder / IMAGE_DIR, len(images))
-    gt = []
-    for line_no, fields in rows:
-        where = f"{gt_path}:{line_no}"
-        x, y, w, h = parse_numbers(fields, where, (4,), "x,y,w,h")
-        gt.append(gt_frame([x - 1, y - 1, w, h], width, height, where))
+    gt = [gt_frame(row.box, width, height, row.where) for row in rows]
     return Clip(name=folder.name, path=path, fmt="otb", ground_truth=gt, width=width, height=height,
                 fps=image_folder_fps(folder), images=images, gt_files=(gt_path,))

@@ -12,8 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from flycamd.errors import DataError
+from flycamd.gt_formats import read_tld
 
-from .clip import VIDEO_SUFFIXES, Clip, check_row_count, gt_frame, parse_numbers, probe_video, read_rows
+from .clip import VIDEO_SUFFIXES, Clip, check_row_count, gt_frame, probe_video
 
 GT_NAME = "gt.txt"
 
@@ -38,14 +39,8 @@ def read(path: Path, folder: Path) -> Clip:
     video = videos[0]
     info = probe_video(video)
     gt_path = folder / GT_NAME
-    rows = read_rows(gt_path)
+    rows = read_tld(gt_path)
     check_row_count(gt_path, len(rows), video, info.n_frames)
-    gt = []
-    for line_no, fields in rows:
-        where = f"{gt_path}:{line_no}"
-        x1, y1, x2, y2 = parse_numbers(fields, where, (4,), "x1,y1,x2,y2")
-        if x2 < x1 or y2 < y1:
-            raise DataError(f"{where}: negative box size (x2 < x1 or y2 < y1)")
-        gt.append(gt_frame([x1 - 1, y1 - 1, x2 - x1 + 1, y2 - y1 + 1], info.width, info.height, where))
+    gt = [gt_frame(row.box, info.width, info.height, row.where) for row in rows]
     return Clip(name=folder.name, path=path, fmt="tld", ground_truth=gt, width=info.width, height=info.height,
                 fps=info.fps, video=video, gt_files=(gt_path,))

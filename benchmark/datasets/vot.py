@@ -62,23 +62,27 @@ def region_to_xywh(fields: list[str], where: str) -> list[float]:
 
 
 def _mask_box(fields: list[str], where: str) -> list[float]:
+    """Bounding box of a VOT2020 RLE mask, from the runs alone (no W x H array: a corrupt size cannot
+    exhaust memory)."""
     if len(fields) < 4:
         raise DataError(f"{where}: mask row needs X,Y,W,H then run lengths")
     x0, y0, w, h = (parse_int(text, where, name) for text, name in zip(fields[:4], "XYWH", strict=True))
     runs = [parse_int(text, where, "run length") for text in fields[4:]]
     if w <= 0 or h <= 0 or any(r < 0 for r in runs) or sum(runs) > w * h:
         raise DataError(f"{where}: mask runs do not fit a {w}x{h} patch (or a size/run is negative)")
-    flat = np.zeros(w * h, dtype=bool)
+    rows: list[int] = []
+    cols: list[int] = []
     position = 0
     for i, run in enumerate(runs):
-        if i % 2 == 1:
-            flat[position:position + run] = True
+        if i % 2 == 1 and run > 0:  # runs alternate background, foreground, ...
+            first, last = position, position + run - 1
+            rows += [first // w, last // w]
+            cols += [first % w, last % w] if first // w == last // w else [0, w - 1]
         position += run
-    rows, cols = np.nonzero(flat.reshape(h, w))
-    if rows.size == 0:
+    if not rows:
         return [float("nan")] * 4
-    return [float(x0 + cols.min()), float(y0 + rows.min()),
-            float(cols.max() - cols.min() + 1), float(rows.max() - rows.min() + 1)]
+    return [float(x0 + min(cols)), float(y0 + min(rows)), float(max(cols) - min(cols) + 1),
+            float(max(rows) - min(rows) + 1)]
 
 
 def read(path: Path, folder: Path) -> Clip:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import cv2
 
-from flycamd import trackers
+from flycamd import gt_formats, trackers
 from flycamd.core import Box
 
 
@@ -44,12 +44,11 @@ def default_clip() -> Path:
 
 
 def first_box(clip: Path, width: int, height: int) -> Box:
-    """The frame-1 box from the clip's FlyCam CSV (relative x1;y1;w;h)."""
+    """The frame-1 box from the clip's FlyCam CSV (relative x1;y1;w;h), by the one FlyCam CSV reader."""
     csv_path = clip.with_suffix(".csv")
-    for line in csv_path.read_text().splitlines()[1:]:
-        f, x, y, w, h = line.split(";")
-        if int(f) == 1:
-            return Box.from_relative(float(x), float(y), float(w), float(h), width, height)
+    for row in gt_formats.read_flycam_csv(csv_path, width, height).rows:
+        if row.frame == 1 and getattr(row, "box", None) is not None:
+            return row.box
     raise SystemExit(f"{csv_path}: no row for frame 1; give --box x,y,w,h")
 
 

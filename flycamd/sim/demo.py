@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from flycamd import trackers
+from flycamd import gt_formats, trackers
 from flycamd.control.process import ControlLoop
 from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
 from flycamd.core import Box, TrackRecord, TrackState
@@ -67,14 +67,8 @@ def free_udp_port() -> int:
 
 
 def read_otb_ground_truth(path: Path) -> list[Box | None]:
-    """OTB groundtruth_rect.txt rows 'x,y,w,h' (comma, tab or space separated) as boxes (None for NaN)."""
-    boxes: list[Box | None] = []
-    for line in path.read_text().splitlines():
-        if not line.strip():
-            continue
-        vals = [float(v) for v in line.replace("\t", ",").replace(" ", ",").split(",") if v]
-        boxes.append(None if any(math.isnan(v) for v in vals) or vals[2] <= 0 else Box(*vals[:4]))
-    return boxes
+    """OTB groundtruth_rect.txt as 0-based boxes (None for NaN or zero size), by the one OTB reader."""
+    return [r.box if r.box is not None and r.box.area > 0 else None for r in gt_formats.read_otb(path)]
 
 
 def centring(
