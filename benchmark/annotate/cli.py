@@ -134,6 +134,8 @@ def run(args: argparse.Namespace) -> RunResult:
     if args.chunk < 1 or args.max_gap < 0 or (args.res is not None and args.res < 32):
         raise FlycamError("--chunk must be >= 1, --max-gap >= 0 and --res >= 32")
     clip = open_any(args.clip)
+    if args.compare and all(not gt.has_object for gt in clip.ground_truth):  # before the detection pass
+        raise DataError(f"{clip.path}: --compare: the clip has no ground truth to compare with")
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / f"{clip.name}.csv"
     detections, target = None, None
@@ -163,9 +165,7 @@ def run(args: argparse.Namespace) -> RunResult:
     for fmt, suffix in (("otb", ".otb.txt"), ("mot", ".mot.txt"), ("cvat", ".cvat.xml")):
         export(annotation, fmt, args.out / f"{clip.name}{suffix}")
     comparison = None
-    if args.compare or args.init_from_gt:
-        if all(not gt.has_object for gt in clip.ground_truth):
-            raise DataError(f"{clip.path}: --compare: the clip has no ground truth to compare with")
+    if args.compare or args.init_from_gt:  # (checked above: the ground truth has a visible frame)
         comparison = compare(clip.name, annotation.frames, clip.ground_truth, detections=detections,
                              target_class=target)
     return RunResult(annotation, csv_path, comparison)

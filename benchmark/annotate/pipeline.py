@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from benchmark.datasets import Clip, open_clip
+from benchmark.datasets import Clip, detect_layout, open_clip
 from benchmark.datasets.clip import VIDEO_SUFFIXES, has_images, image_size, list_images, probe_video
 from flycamd.core import Box, Detection, GroundTruthFrame, Visibility
 from flycamd.errors import DataError
@@ -26,8 +26,14 @@ logger = logging.getLogger(__name__)
 
 
 def open_any(path: str | Path) -> Clip:
-    """A clip by path: any layout `open_clip` knows, or a bare video file / image folder (no ground truth)."""
+    """A clip by path: any layout `open_clip` knows, or a bare video file / image folder (no ground truth).
+
+    A path in a known layout whose ground truth is malformed is an error (the reader's one line), not a
+    clip without ground truth: `--init-from-gt` and `--compare` need it.
+    """
     path = Path(path)
+    if detect_layout(path) is not None:
+        return open_clip(path)
     try:
         return open_clip(path)
     except DataError:
