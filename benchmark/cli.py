@@ -46,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"output folder (default ./{DEFAULT_OUT}, or ./{DEMO_OUT} with --demo)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                         help="parallel single-threaded jobs (default: number of CPUs)")
+    parser.add_argument("--scheduler", default=None, metavar="local:N|tcp://HOST:PORT",
+                        help="run the jobs on Dask instead of --jobs processes: 'local:N' starts a "
+                             "LocalCluster of N single-threaded workers, tcp://HOST:8786 uses a running "
+                             "scheduler (OUT must then be a folder every worker can read and write; "
+                             "needs the dask extra)")
+    parser.add_argument("--report", action="store_true",
+                        help="also write OUT/report.html, one self-contained page viewable offline")
     parser.add_argument("--t-iou", type=float, default=0.4, help="IoU threshold T_iou (default 0.4)")
     parser.add_argument("--t-dist", type=float, default=0.1,
                         help="relative centre distance threshold T_dist (default 0.1)")
@@ -105,6 +112,10 @@ def _check_numbers(args: argparse.Namespace) -> None:
         raise FlycamError(f"--t-iou must be in [0, 1], got {args.t_iou}")
     if not args.t_dist > 0.0:
         raise FlycamError(f"--t-dist must be > 0, got {args.t_dist}")
+    if args.scheduler is not None:
+        from benchmark.dask_executor import parse_scheduler
+
+        parse_scheduler(args.scheduler)
 
 
 def load_clips(args: argparse.Namespace) -> list[Any]:
@@ -173,8 +184,9 @@ def _clock(seconds: float | None) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run the benchmark and print the summary table by tracker and resolution."""
-    from benchmark import outputs
+    """Run the benchmark, write its outputs, print the summary table and where the time went."""
+    start = time.perf_counter()
+    from benchmark.datasets import facts
     from benchmark.replay import get_protocol
     from benchmark.runner import BenchmarkConfig, parse_resolutions, run_benchmark
 
@@ -187,11 +199,12 @@ def main(args: argparse.Namespace) -> int:
                           "(set FLYCAMD_MODELS for the DNN trackers)")
     params = parse_params(args.param, names)
     clips = load_clips(args)
+    facts.save()
     out_dir = Path(args.out or (DEMO_OUT if args.demo else DEFAULT_OUT))
     config = BenchmarkConfig(trackers=names, out_dir=out_dir, resolutions=resolutions, protocol=protocol,
                              tracker_params=params, runs=args.runs, t_iou=args.t_iou, t_dist=args.t_dist,
                              jobs=args.jobs, videos=args.videos, upscale=args.upscale,
-                             keep_frames=args.keep_frames, force=args.force)
+                             keep_frames=args.keep_frames, force=args.force, scheduler=args.scheduler)
     progress = None if args.no_progress else ProgressBar(sys.stderr)
     try:
         result = run_benchmark(clips, config, progress)
@@ -199,17 +212,17 @@ def main(args: argparse.Namespace) -> int:
         print(f"interrupted; finished runs are cached in {config.cache_dir}: run the same command to resume",
               file=sys.stderr)
         raise
-    if not result.jobs:
+    for job, reason in result.failures:
+        print(f"error: run {job.label} failed (clip {job.clip.path}, tracker {job.tracker}): {reason}",
+              file=sys.stderr)
+    if not result.jobs and not result.failures:
         raise FlycamError(f"nothing to run: every --res width is above the clips' own ({args.res}); "
                           "add 'native' or --upscale")
-    meta = outputs.metadata(config, result, clips)
-    rows = outputs.write_results(out_dir, result, meta)
-    outputs.write_trajectories(out_dir, result)
-    # Summaries group runs by the --res entry that produced them (the study's resolution groups);
-    # results.csv keeps the evaluated width.
-    grouped = outputs.summary_rows(result, rows)
-    table = outputs.write_reports(out_dir, grouped, result.records)
-    differing = outputs.differing_runs(grouped)
+    if not result.jobs:
+        raise FlycamError(f"every run failed ({len(result.failures)}); see the errors above")
+    reports_start = time.perf_counter()
+    written, table, differing = write_outputs(config, result, clips, report=args.report)
+    reports_s = time.perf_counter() - reports_start
     if differing:
         print(f"warning: repeated runs gave different trajectories (nondeterministic): {', '.join(differing)}"
               " (n_differ in the summaries, the spread in summary_*.csv)", file=sys.stderr)
@@ -224,7 +237,37 @@ def main(args: argparse.Namespace) -> int:
         skipped = [name for name in trackers.specs() if name not in names]
         if skipped:
             print(f"\nnot usable here (model files missing; see `flycamd trackers`): {', '.join(skipped)}")
-    print(f"\n{len(result.jobs)} runs ({result.n_computed} computed, {result.n_cached} from cache) on "
-          f"{len(clips)} clip(s) in {result.wall_s:.1f} s with {config.jobs} job(s); "
-          f"results in {out_dir.resolve()}/ (results.csv, results.json, summary_*.md, trajectories/)")
-    return 0
+    t = result.timings
+    where = f"scheduler {config.scheduler}" if config.scheduler else f"{config.jobs} job(s)"
+    print(f"\ntime: decode {t.get('decode_s', 0.0):.2f} s, replay {t.get('replay_s', 0.0):.2f} s "
+          f"(summed over workers), scoring {t.get('scoring_s', 0.0):.2f} s, reports {reports_s:.2f} s; "
+          f"whole command {time.perf_counter() - start:.2f} s")
+    failed = f", {len(result.failures)} FAILED" if result.failures else ""
+    print(f"{len(result.jobs)} runs ({result.n_computed} computed, {result.n_cached} from cache{failed}) on "
+          f"{len(clips)} clip(s) in {result.wall_s:.1f} s with {where}; "
+          f"results in {out_dir.resolve()}/ ({', '.join(written)})")
+    return 1 if result.failures else 0
+
+
+def write_outputs(config: Any, result: Any, clips: list[Any],
+                  report: bool = False) -> tuple[list[str], str, list[str]]:
+    """Every output file of a finished benchmark: (names written, for the final line; terminal table;
+    jobs whose repeated runs differ)."""
+    from benchmark import outputs
+
+    meta = outputs.metadata(config, result, clips)
+    rows = outputs.write_results(config.out_dir, result, meta)
+    outputs.write_trajectories(config.out_dir, result)
+    # Summaries group runs by the --res entry that produced them (the study's resolution groups);
+    # results.csv keeps the evaluated width.
+    grouped = outputs.summary_rows(result, rows)
+    table, pngs = outputs.write_reports(config.out_dir, grouped, result.records)
+    written = ["results.csv", "results.json", "summary_*.md/.csv", *pngs, "trajectories/"]
+    if config.videos:
+        written.append("videos/")
+    if report:
+        from benchmark import html_report
+
+        html_report.write_report(config.out_dir, clips)
+        written.insert(0, "report.html")
+    return written, table, outputs.differing_runs(grouped)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,9 +38,32 @@ def frames_file_ok(path: Path, n_frames: int, width: int, height: int) -> bool:
     return frames.shape == (n_frames, height, width, 3) and frames.dtype == np.uint8
 
 
-def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> None:
-    """Decode `clip` once and write every frame, resized to each (width, height), to its `.npy` path."""
+def frames_bytes(n_frames: int, width: int, height: int) -> int:
+    """Size in bytes of a frame file (uint8 BGR frames plus the .npy header)."""
+    return n_frames * width * height * 3 + 128
+
+
+def check_free_space(folder: Path, need: int, what: str) -> None:
+    """DataError naming the folder when it has less than `need` bytes (plus 1 %) free."""
+    folder.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(folder).free
+    if free < need * 1.01:
+        raise DataError(f"{folder}: not enough free space for {what}: needs {need / 1e9:.2f} GB, "
+                        f"{free / 1e9:.2f} GB free; free some space, use fewer --res widths or "
+                        "--out on a larger disk")
+
+
+def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
+    """Decode `clip` once and write every frame, resized to each (width, height), to its `.npy` path.
+
+    Frames are decoded straight into the memory-mapped files the jobs read. Returns the seconds taken.
+    DataError before anything is written if the folder lacks the space.
+    """
+    start = time.perf_counter()
     n = clip.n_frames
+    if targets:
+        need = sum(frames_bytes(n, w, h) for w, h, _ in targets)
+        check_free_space(Path(targets[0][2]).parent, need, f"the frames of {clip.path}")
     outs = []
     try:
         for width, height, path in targets:
@@ -55,8 +80,8 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> None:
                     array[i] = frame
                 else:
                     shrink = width < frame.shape[1]
-                    array[i] = cv2.resize(frame, (width, height),
-                                          interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+                    cv2.resize(frame, (width, height), dst=array[i],
+                               interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
         if count != n:
             raise DataError(f"{clip.path}: decoded {count} frames, the ground truth has {n}")
         for _, _, path, tmp, array in outs:
@@ -68,10 +93,15 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> None:
         for *_, tmp, _array in outs:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
+    return time.perf_counter() - start
 
 
 class FrameSequence:
-    """Frames of a memory-mapped frame file; each access returns a private copy."""
+    """Frames of a memory-mapped frame file; each access is a read-only view (no copy).
+
+    Every OpenCV tracker reads its input frame without writing to it; one that tried would get
+    "assignment destination is read-only" rather than corrupt the frames of the other jobs.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self._frames = np.load(path, mmap_mode="r")
@@ -80,4 +110,4 @@ class FrameSequence:
         return int(self._frames.shape[0])
 
     def __getitem__(self, index: int) -> np.ndarray:
-        return np.array(self._frames[index])
+        return self._frames[index]

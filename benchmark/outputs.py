@@ -6,6 +6,8 @@ Every file is written atomically (a temporary file in the same folder, then os.r
 from __future__ import annotations
 
 import csv
+import hashlib
+import importlib.util
 import io
 import json
 import logging
@@ -211,16 +213,42 @@ def mean_curves(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, tuple[
     return out
 
 
-def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]], records: Sequence[dict[str, Any]]) -> str:
-    """Summary tables (Markdown + CSV) and, if matplotlib is installed, the PNG plots; the tracker table."""
-    table = report.write_tables(list(rows), out_dir)
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        logger.warning("matplotlib is not installed: no plots (pip install 'flycamd[report]')")
-        return table
+PLOTS = ("metrics.png", "success.png", "precision.png")
+PLOTS_STAMP = ".plots.sha256"  # digest of what the PNGs show: unchanged inputs are not redrawn
+
+
+def _plots_digest(rows: Sequence[dict[str, Any]], curves: Any) -> str:
+    """sha256 over the plotted rows and curves and the plotting code."""
     from benchmark import plots
 
-    plots.plot_metric_grid(list(rows), out_dir / "metrics.png")
-    plots.plot_curves(mean_curves(records), out_dir / "success.png", out_dir / "precision.png")
-    return table
+    digest = hashlib.sha256(Path(plots.__file__).read_bytes())
+    payload = {"rows": list(rows),
+               "curves": {t: {k: [np.asarray(v).tolist() for v in xy] for k, xy in c.items()}
+                          for t, c in curves.items()}}
+    digest.update(json.dumps(_json_safe(payload), sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
+def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]],
+                  records: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
+    """Summary tables (Markdown + CSV) and, if matplotlib is installed, the PNG plots.
+
+    Returns the terminal tracker table and the names of the PNGs. The PNGs are redrawn only when what
+    they show changed (their inputs' digest is kept in `.plots.sha256`).
+    """
+    table = report.write_tables(list(rows), out_dir)
+    if importlib.util.find_spec("matplotlib") is None:
+        logger.warning("matplotlib is not installed: no plots (pip install 'flycamd[report]')")
+        return table, []
+    curves = mean_curves(records)
+    digest = _plots_digest(rows, curves)
+    stamp = out_dir / PLOTS_STAMP
+    current = all((out_dir / name).exists() for name in PLOTS) and stamp.exists() and \
+        stamp.read_text().strip() == digest
+    if not current:
+        from benchmark import plots
+
+        plots.plot_metric_grid(list(rows), out_dir / "metrics.png")
+        plots.plot_curves(curves, out_dir / "success.png", out_dir / "precision.png")
+        fileio.write_atomic(stamp, digest + "\n")
+    return table, list(PLOTS)

@@ -2,7 +2,8 @@
 
 - Jobs: one run per (clip, resolution, tracker, run number) under one protocol.
 - Cache key: hashes the clip's content hash, tracker name, parameters and model files, protocol and its
-  parameters, evaluated size, run number, thresholds, and the flycamd/OpenCV/cache-format versions.
+  parameters, evaluated size, run number, and the flycamd/OpenCV/cache-format versions (not the
+  thresholds: scoring is not cached).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from flycamd.errors import FlycamError
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 1  # bump when the replay, the metrics or the record format change results
+CACHE_VERSION = 2  # bump when the replay or the record format change trajectories (not for metrics)
 NATIVE = 0  # the resolution value meaning "the clip's own width"
 
 
@@ -88,6 +89,7 @@ class BenchmarkConfig:
     upscale: bool = False  # evaluate widths larger than the clip's own (otherwise skipped)
     keep_frames: bool = False
     force: bool = False  # recompute cached runs
+    scheduler: str | None = None  # None: `jobs` local processes; 'local:N' or 'tcp://HOST:PORT': Dask
 
     @property
     def cache_dir(self) -> Path:
@@ -186,7 +188,10 @@ def _model_hashes(spec: trackers.TrackerSpec) -> dict[str, str]:
 
 def run_key(clip: ClipInfo, size: tuple[int, int], tracker: str, params: dict[str, Any], run: int,
             config: BenchmarkConfig) -> str:
-    """Cache key of one run (sha256 hex)."""
+    """Cache key of one run (sha256 hex): what the tracker saw and how it was configured.
+
+Thresholds are not part of it: runs are scored afresh every time from their cached trajectories.
+"""
     spec = trackers.get_spec(tracker)
     data = {
         "cache_version": CACHE_VERSION,
@@ -201,8 +206,6 @@ def run_key(clip: ClipInfo, size: tuple[int, int], tracker: str, params: dict[st
         "protocol_params": config.protocol.params(),
         "size": list(size),
         "run": run,
-        "t_iou": config.t_iou,
-        "t_dist": config.t_dist,
     }
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=repr).encode()).hexdigest()
 

@@ -7,15 +7,16 @@ execute). When every run is cached nothing is decoded.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from benchmark.cache import cache_path, load_cached, write_json_atomic
-from benchmark.executor import run_parallel, run_serial
-from benchmark.frames import FrameSequence, decode_clip, frames_path
+from benchmark.executor import Sink, Work, run_parallel, run_serial
+from benchmark.frames import FrameSequence, check_free_space, decode_clip, frames_bytes, frames_path
 from benchmark.plan import (
     CACHE_VERSION,
     NATIVE,
@@ -32,7 +33,7 @@ from benchmark.plan import (
     scale_ground_truth,
     unique_names,
 )
-from benchmark.scoring import frame_classes, score, trajectory_from_rows, trajectory_rows
+from benchmark.scoring import frame_classes, score, score_record, trajectory_from_rows, trajectory_rows
 from benchmark.tasks import RunTask, run_task, video_path
 from flycamd import trackers
 
@@ -49,25 +50,35 @@ __all__ = [
 
 @dataclass
 class BenchmarkResult:
-    """Records of every run in plan order, and how they were obtained."""
+    """Records of every finished run in plan order, and how they were obtained.
+
+    `jobs` and `records` hold the runs that finished; `failures` the (job, reason) of those that raised.
+    `timings` has the seconds spent decoding and replaying (summed over workers) and scoring (wall).
+    """
 
     jobs: list[Job]
     records: list[dict[str, Any]]
     n_cached: int
     n_computed: int
     wall_s: float
+    failures: list[tuple[Job, str]] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 ProgressFn = Callable[[int, int, str], None]  # (done, total, label)
 
 
-def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
-                  progress: ProgressFn | None = None) -> BenchmarkResult:
-    """Plan, take finished runs from the cache, decode what is needed once, run the rest in parallel."""
-    start = time.perf_counter()
-    infos = clip_infos(clips)
-    jobs = plan(infos, config)
-    records: dict[str, dict[str, Any]] = {}
+def _executor(config: BenchmarkConfig) -> Callable[[Work, BenchmarkConfig, Sink], None]:
+    if config.scheduler:
+        from benchmark.dask_executor import run_dask
+
+        return run_dask
+    return run_serial if config.jobs <= 1 else run_parallel
+
+
+def _tasks(clips: Sequence[Any], jobs: Sequence[Job], config: BenchmarkConfig,
+           records: dict[str, dict[str, Any]]) -> dict[int, list[RunTask]]:
+    """Per clip index, the tasks of the jobs that need computing (cached records go into `records`)."""
     tasks_by_clip: dict[int, list[RunTask]] = {}
     specs = {name: trackers.get_spec(name) for name in config.trackers}
     for job in jobs:
@@ -81,26 +92,69 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
         frames_file = frames_path(config, job.clip, job.width, job.height)
         tasks_by_clip.setdefault(job.clip.index, []).append(RunTask(
             job, specs[job.tracker], config.protocol, str(frames_file), str(cache_path(config, job.key)),
-            config.t_iou, config.t_dist, str(vfile) if needs_video else None, cached))
+            config.t_dist, str(vfile) if needs_video else None, cached, clips[job.clip.index]))
+    return tasks_by_clip
+
+
+def _check_space(clips: Sequence[Any], tasks_by_clip: dict[int, list[RunTask]], config: BenchmarkConfig,
+                 n_at_once: int) -> None:
+    """Fail before decoding anything when the frame store cannot hold the largest clips decoded at once."""
+    needs = sorted((sum(frames_bytes(clips[i].n_frames, w, h) for w, h in
+                        {(t.job.width, t.job.height) for t in tasks}) for i, tasks in tasks_by_clip.items()),
+                   reverse=True)
+    check_free_space(config.frames_dir, sum(needs[:n_at_once]), "the decoded frames")
+
+
+def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
+                  progress: ProgressFn | None = None) -> BenchmarkResult:
+    """Plan, take finished runs from the cache, decode what is needed once, run the rest, score all."""
+    start = time.perf_counter()
+    infos = clip_infos(clips)
+    jobs = plan(infos, config)
+    records: dict[str, dict[str, Any]] = {}
+    tasks_by_clip = _tasks(clips, jobs, config, records)
     n_cached = sum(1 for job in jobs if job.key in records)
     n_computed = sum(1 for tasks in tasks_by_clip.values() for t in tasks if t.cached is None)
     done = [len(jobs) - sum(len(t) for t in tasks_by_clip.values())]
+    failures: dict[str, str] = {}
+    replay_s = [0.0]
 
     def finished(task: RunTask, record: dict[str, Any]) -> None:
         records[task.job.key] = record
+        if task.cached is None:
+            replay_s[0] += record.get("wall_s", 0.0)
         done[0] += 1
         if progress:
             progress(done[0], len(jobs), task.job.label)
 
+    def failed(task: RunTask, reason: str) -> None:
+        failures[task.job.key] = reason
+        logger.error("%s (%s, %s): failed: %s", task.job.label, task.job.clip.path, task.job.tracker, reason)
+        done[0] += 1
+        if progress:
+            progress(done[0], len(jobs), f"{task.job.label} FAILED")
+
+    sink = Sink(finished, failed)
     if progress and jobs:
         progress(done[0], len(jobs), "cached" if done[0] else "starting")
     if tasks_by_clip:
-        config.frames_dir.mkdir(parents=True, exist_ok=True)
+        _check_space(clips, tasks_by_clip, config, 1 if config.jobs <= 1 or config.scheduler else config.jobs)
         config.cache_dir.mkdir(parents=True, exist_ok=True)
         # Longest clips first (run time grows with the number of frames more than with their size), so
         # that a long job does not start last and leave the other cores idle.
         order = sorted(tasks_by_clip, key=lambda i: (-clips[i].n_frames, -clips[i].width * clips[i].height))
-        runner = run_serial if config.jobs <= 1 else run_parallel
-        runner([(clips[i], tasks_by_clip[i]) for i in order], config, finished)
-    ordered = [records[job.key] for job in jobs]
-    return BenchmarkResult(jobs, ordered, n_cached, n_computed, time.perf_counter() - start)
+        try:
+            _executor(config)([(clips[i], tasks_by_clip[i]) for i in order], config, sink)
+        finally:
+            if not config.keep_frames:
+                with contextlib.suppress(OSError):  # only when empty: another benchmark may share it
+                    config.frames_dir.rmdir()
+    score_start = time.perf_counter()
+    kept = [job for job in jobs if job.key in records and job.key not in failures]
+    scored = [score_record(records[job.key], job.clip.ground_truth, config.t_iou, config.t_dist)
+              for job in kept]
+    timings = {"decode_s": sink.decode_s[0],
+               "replay_s": replay_s[0],
+               "scoring_s": time.perf_counter() - score_start}
+    return BenchmarkResult(kept, scored, n_cached, n_computed - len(failures), time.perf_counter() - start,
+                           [(job, failures[job.key]) for job in jobs if job.key in failures], timings)

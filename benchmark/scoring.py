@@ -74,3 +74,20 @@ def trajectory_from_rows(rows: Sequence[Sequence[Any]]) -> Trajectory:
         else:
             results.append(TrackResult(box, bool(ok), conf, seconds))
     return Trajectory(results, init_boxes)
+
+
+def score_record(record: dict[str, Any], ground_truth: Sequence[GroundTruthFrame], t_iou: float,
+                 t_dist: float) -> dict[str, Any]:
+    """A cached run record with its metrics and curves, computed afresh at these thresholds.
+
+    `ground_truth` is the clip's, in native pixels; it is scaled to the run's evaluated size here.
+    """
+    size = (int(record["res"]), int(record["height"]))
+    native = (int(record["native_width"]), int(record["native_height"]))
+    if native == size:
+        gt = list(ground_truth)
+    else:
+        gt = [g if g.box is None else GroundTruthFrame(g.box.rescaled(native, size), g.visibility)
+              for g in ground_truth]
+    values, curves = score(trajectory_from_rows(record["trajectory"]), gt, size, native, t_iou, t_dist)
+    return {**record, "t_iou": t_iou, "t_dist": t_dist, "metrics": values, "curves": curves}

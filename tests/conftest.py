@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,9 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED = Path(os.environ.get("FLYCAMD_SHARED", REPO.parent / "shared"))
 DATA = Path(os.environ.get("FLYCAMD_DATA", SHARED / "data"))
 MODELS = Path(os.environ.get("FLYCAMD_MODELS", str(SHARED / "models")).split(":")[0])
+
+# The benchmark remembers file facts (frame counts, hashes) across runs; keep the tests' out of ~/.cache.
+os.environ.setdefault("FLYCAMD_CACHE_DIR", tempfile.mkdtemp(prefix="flycamd-test-cache-"))
 
 # Model lookups in the code under test go through FLYCAMD_MODELS; point it at ../shared/models.
 if MODELS.is_dir():

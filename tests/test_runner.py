@@ -100,9 +100,12 @@ def test_second_run_comes_from_cache_without_decoding_or_updating(plugins, tmp_p
     assert (second.n_computed, second.n_cached) == (0, 1)
     assert COUNTS == {"updates": 59, "frames_calls": 1}
     assert second.records == first.records
-    # Another threshold is another key: recomputed.
+    # Thresholds only change the scoring: the same cached trajectory, scored afresh.
     third = run_benchmark([clip], BenchmarkConfig(trackers=["test-counting"], out_dir=tmp_path, t_dist=0.2))
-    assert third.n_computed == 1 and COUNTS["updates"] == 118
+    assert third.n_cached == 1 and COUNTS["updates"] == 59
+    assert third.records[0]["trajectory"] == first.records[0]["trajectory"]
+    assert third.records[0]["t_dist"] == 0.2
+    assert not (tmp_path / ".frames").exists()  # the frame store folder is gone after the run
 
 
 def test_interrupted_benchmark_resumes_from_finished_runs(plugins, tmp_path):

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from benchmark.datasets import facts
 from flycamd.core import Box, GroundTruthFrame, Visibility
 from flycamd.errors import DataError
 
@@ -68,10 +69,7 @@ class Clip:
             digest.update(f"{self.fmt}\0{self.hash_salt}\0".encode())
             media = (self.video,) if self.video is not None else self.images
             for path in (*media, *self.gt_files):
-                digest.update(f"{path.name}\0{path.stat().st_size}\0".encode())
-                with path.open("rb") as fh:
-                    while chunk := fh.read(_HASH_CHUNK):
-                        digest.update(chunk)
+                digest.update(f"{path.name}\0{path.stat().st_size}\0{file_sha256(path)}\0".encode())
             self._content_hash = digest.hexdigest()
         return self._content_hash
 
@@ -89,10 +87,27 @@ class VideoInfo:
     fps: float
 
 
+def file_sha256(path: Path) -> str:
+    """sha256 (hex) of a file's bytes (remembered across runs while the file is unchanged)."""
+    def compute() -> str:
+        digest = hashlib.sha256()
+        with path.open("rb") as fh:
+            while chunk := fh.read(_HASH_CHUNK):
+                digest.update(chunk)
+        return digest.hexdigest()
+
+    return facts.fact("sha256", path, compute)
+
+
 def probe_video(path: Path) -> VideoInfo:
-    """Count a video's frames by decoding them (CAP_PROP_FRAME_COUNT under-reports on some files)."""
+    """Count a video's frames by decoding them (CAP_PROP_FRAME_COUNT under-reports on some files).
+
+    The count is remembered across runs while the file's size and mtime are unchanged.
+    """
     stat = path.stat()
-    return _probe_video(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    values = facts.fact("video", path, lambda: list(vars(_probe_video(str(path.resolve()), stat.st_size,
+                                                                      stat.st_mtime_ns)).values()))
+    return VideoInfo(int(values[0]), int(values[1]), int(values[2]), float(values[3]))
 
 
 @functools.lru_cache(maxsize=256)

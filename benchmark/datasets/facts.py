@@ -1,0 +1,71 @@
+"""A persistent cache of facts about input files (frame counts, sha256), keyed on path, size and mtime.
+
+Opening a clip decodes its video to count the frames and hashes its files; both take seconds on long
+clips and give the same answer until the file changes, so a repeated benchmark reads them from
+`$FLYCAMD_CACHE_DIR/file-facts.json` (default `~/.cache/flycamd/`). A missing or unreadable cache file
+only means recomputing; writes are atomic, and a concurrent writer at worst loses an entry.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from flycamd import fileio
+
+logger = logging.getLogger(__name__)
+
+_FACTS: dict[str, Any] | None = None
+_DIRTY = False
+MAX_ENTRIES = 20000
+
+
+def cache_file() -> Path:
+    """Where the facts are kept."""
+    root = os.environ.get("FLYCAMD_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "flycamd")
+    return Path(root) / "file-facts.json"
+
+
+def _load() -> dict[str, Any]:
+    global _FACTS
+    if _FACTS is None:
+        try:
+            _FACTS = json.loads(cache_file().read_text())
+            if not isinstance(_FACTS, dict):
+                _FACTS = {}
+        except (OSError, ValueError):
+            _FACTS = {}
+    return _FACTS
+
+
+def fact(kind: str, path: Path, compute: Callable[[], Any]) -> Any:
+    """`compute()` for this file, or its stored value while the file's size and mtime are unchanged."""
+    global _DIRTY
+    stat = path.stat()
+    key = f"{kind}\0{path.resolve()}\0{stat.st_size}\0{stat.st_mtime_ns}"
+    facts = _load()
+    if key in facts:
+        return facts[key]
+    value = compute()
+    if len(facts) >= MAX_ENTRIES:
+        facts.clear()
+    facts[key] = value
+    _DIRTY = True
+    return value
+
+
+def save() -> None:
+    """Write new facts to the cache file (best effort: a read-only home only costs the next run time)."""
+    global _DIRTY
+    if not _DIRTY or _FACTS is None:
+        return
+    try:
+        fileio.write_atomic(cache_file(), json.dumps(_FACTS, separators=(",", ":")))
+    except OSError as exc:
+        logger.info("cannot write %s: %s", cache_file(), exc)
+    _DIRTY = False
