@@ -205,11 +205,14 @@ def run_parallel(work: Work, config: BenchmarkConfig, sink: Sink) -> None:
         fill()
         while pending:
             done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            try:
-                for fut in done:
-                    handle(fut, *pending.pop(fut))
-            except cf.process.BrokenProcessPool:
-                pool = _recover(pool, pending, work, ready, to_decode, tries, sink, one_done, config.jobs)
+            for fut in done:
+                info = pending.pop(fut)
+                try:
+                    handle(fut, *info)
+                except cf.process.BrokenProcessPool:
+                    pending[fut] = info
+                    pool = _recover(pool, pending, work, ready, to_decode, tries, sink, one_done, config.jobs)
+                    break
             fill()
     except BaseException:
         for fut in pending:
