@@ -222,6 +222,7 @@ def main(args: argparse.Namespace) -> int:
         raise FlycamError(f"every run failed ({len(result.failures)}); see the errors above")
     reports_start = time.perf_counter()
     written, table, differing = write_outputs(config, result, clips, report=args.report)
+    facts.save()
     reports_s = time.perf_counter() - reports_start
     if differing:
         print(f"warning: repeated runs gave different trajectories (nondeterministic): {', '.join(differing)}"

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "trackers": ("flycamd.commands.trackers", "list the trackers and whether each is usable here"),
     "models": ("flycamd.commands.models", "list, verify or fetch model files"),
     "benchmark": ("benchmark.cli", "replay annotated clips through trackers and compute metrics"),
+    "report": ("benchmark.html_report", "write report.html of a benchmark output folder"),
     "annotate": ("benchmark.annotate.cli", "pre-annotate a clip with a detector"),
     "review": ("benchmark.review.cli", "review and correct annotations in a browser"),
 }
