@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark import metrics
+from benchmark import metrics, report
 from benchmark.metrics import DEFINITIONS, METRIC_COLUMNS, P20_PX
 from benchmark.plan import scale_ground_truth
 from benchmark.replay import Trajectory
@@ -43,7 +43,7 @@ logger = logging.getLogger(__name__)
 
 REPORT_NAME = "report.html"
 BAR_METRICS = tuple(c for c in METRIC_COLUMNS if c not in ("n_frames", "n_objects"))
-KEY_METRICS = ("sota", "recall", "precision", "fpf", "sodp", "completeness", "auc", "p20", "lt_f", "fps")
+KEY_METRICS = report.KEY_METRICS
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf")
 # Frame classes (benchmark.metrics.classify_frames) as timeline bands.
@@ -190,6 +190,8 @@ def load_runs(out_dir: Path, doc: Mapping[str, Any], clips: Mapping[str, Any]) -
             worst = worst_span(iou, t_iou)
         stem = Path(extra["trajectory"]).stem
         row = {**run, "res_group": extra.get("res_group") or run["res"]}
+        if gt is not None:  # long-term data, so summary rows aggregate LT-Pr/Re/F the VOT way
+            row[report.LONG_TERM_KEY] = metrics.long_term_data(*trajectory.scored(gt))
         views.append(RunView(row, stem, size, native, trajectory, gt, classes, iou, worst))
     return views
 
@@ -652,7 +654,7 @@ def _tag_sections(rows: Sequence[Mapping[str, Any]], clip_tags: Mapping[str, Map
             continue
         table = html_table(_group_means(tagged, (key, "tracker")), (key, "tracker", "n_runs"), KEY_METRICS,
                            f"tag-{key}")
-        parts.append(f"<h3>by {_esc(key)}</h3><div class='wrap'>{table}</div>")
+        parts.append(f"<h3>by {_esc(key)} (mean over runs)</h3><div class='wrap'>{table}</div>")
     if not parts:
         return "<p class='note'>No tag with two or more values (tags come from the suite file).</p>"
     return "".join(parts)
@@ -689,10 +691,10 @@ def render(out_dir: Path, doc: Mapping[str, Any], views: Sequence[RunView],
     meta = doc["metadata"]
     t_iou = meta["thresholds"]["t_iou"]
     rows = [v.row | {"res": v.row["res_group"]} for v in views]
-    tracker_rows = summary_by_tracker(rows)
+    tracker_rows = report.summary_by_tracker(rows)
     for r in tracker_rows:
         r["res"] = _res_label(r["res"])
-    clip_rows = _group_means(rows, ("clip", "res", "tracker"))
+    clip_rows = report.summary_by_clip(rows)
     legend = "".join(f'<span style="background:{c}">{_esc(STATE_NAMES[s])}</span>'
                      for s, c in STATE_COLOURS.items())
     v = meta.get("versions", {})
@@ -701,8 +703,8 @@ def render(out_dir: Path, doc: Mapping[str, Any], views: Sequence[RunView],
             f"OpenCV {v.get('opencv')}")
     clip_tags = {c["name"]: c.get("tags", {}) for c in meta["clips"]}
     curves = _curves(views)
-    tracker_table = html_table(tracker_rows, ("tracker", "res", "n_runs"), METRIC_COLUMNS, "tbl-trackers")
-    clip_table = html_table(clip_rows, ("clip", "res", "tracker", "n_runs"), METRIC_COLUMNS, "tbl-clips")
+    tracker_table = html_table(tracker_rows, report.TRACKER_TABLE_KEYS, METRIC_COLUMNS, "tbl-trackers")
+    clip_table = html_table(clip_rows, report.CLIP_TABLE_KEYS, METRIC_COLUMNS, "tbl-clips")
     return "".join([
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<meta http-equiv='Content-Security-Policy' content=\"default-src 'none'; img-src data:; "

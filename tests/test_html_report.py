@@ -54,7 +54,7 @@ def report(tmp_path_factory) -> tuple[Path, list]:
     clips = _clips()
     config = BenchmarkConfig(trackers=["kcf", "mosse"], out_dir=out, resolutions=[NATIVE, 160], videos=True)
     result = run_benchmark(clips, config)
-    written, _ = write_outputs(config, result, clips, report=True)
+    written, _, _ = write_outputs(config, result, clips, report=True)
     assert written[0] == "report.html"
     return out, result.jobs
 
