@@ -1,11 +1,12 @@
 """Executing runs on Dask: `--scheduler local:N` (a LocalCluster) or `--scheduler tcp://HOST:PORT`.
 
 The unit of work is the same as locally (one `RunTask`, run by `benchmark.tasks.run_task`), and so are
-the frame store and the cache: each clip is decoded by one Dask task into `OUT/.frames/`, its runs depend
-on that task, and every run writes its trajectory into `OUT/cache/` itself, so OUT must be a folder every
-worker reads and writes (a shared folder on a real cluster). A worker that finds a frame file missing
-decodes it. A run that raises is reported with its clip and tracker and the others go on; Dask
-reschedules the runs of a worker that died (up to `distributed.scheduler.allowed-failures` times).
+the frame store and the cache: each clip is decoded by one Dask task into `OUT/.frames/`, its runs are
+submitted when that task is done, and every run writes its trajectory into `OUT/cache/` itself, so OUT
+must be a folder every worker reads and writes (a shared folder on a real cluster). A worker that finds
+a frame file missing decodes it. A run that raises is reported with its clip and tracker and the
+others go on; Dask reschedules the runs of a worker that died (up to
+`distributed.scheduler.allowed-failures` times).
 dask and distributed are the optional `dask` extra, imported only here.
 """
 
@@ -87,41 +88,56 @@ def connect(scheduler: str):
 
 
 def run_dask(work: Work, config: BenchmarkConfig, sink: Sink) -> None:
-    """Submit every decode and run to the cluster, longest clip first; report runs as they complete."""
+    """Decode every clip on the cluster, longest first; submit a clip's runs when its frames are ready.
+
+    Runs are submitted without a data dependency on the decode task, so the scheduler spreads them over
+    every worker rather than keeping them next to a decode result that is only a number.
+    """
     import distributed
 
     assert config.scheduler is not None
     with connect(config.scheduler) as client:
-        futures: dict[Any, tuple[int, RunTask]] = {}
-        remaining: dict[int, int] = {}
-        decodes = []
+        pending: dict[Any, tuple[str, int, RunTask | None]] = {}
+        remaining = {i: len(tasks) for i, (_, tasks) in enumerate(work)}
+        queue = distributed.as_completed()
+
+        def submit_runs(i: int) -> None:
+            clip, tasks = work[i]
+            for task in tasks:
+                fut = client.submit(_run_on_worker, task, pure=False, priority=clip.n_frames)
+                pending[fut] = ("run", i, task)
+                queue.add(fut)
+
         for i, (clip, tasks) in enumerate(work):
             targets = decode_targets(config, tasks)
-            priority = clip.n_frames
-            decoded = (client.submit(_decode_on_worker, clip, targets, pure=False, priority=priority + 1)
-                       if targets else None)
-            if decoded is not None:
-                decodes.append(decoded)
-            remaining[i] = len(tasks)
-            for task in tasks:
-                fut = client.submit(_run_on_worker, task, decoded, pure=False, priority=priority)
-                futures[fut] = (i, task)
+            if not targets:
+                submit_runs(i)
+                continue
+            fut = client.submit(_decode_on_worker, clip, targets, pure=False, priority=clip.n_frames + 10**9)
+            pending[fut] = ("decode", i, None)
+            queue.add(fut)
         try:
-            for fut in distributed.as_completed(list(futures)):
-                i, task = futures.pop(fut)
+            for fut in queue:
+                kind, i, task = pending.pop(fut)
                 try:
-                    record = fut.result()
-                except Exception as exc:  # the run's (or its decode's) error, or KilledWorker
-                    sink.failed(task, describe_error(exc))
+                    result = fut.result()
+                except Exception as exc:  # the run's or the decode's error, or KilledWorker
+                    failed = work[i][1] if kind == "decode" else [task]
+                    for t in failed:
+                        assert t is not None
+                        sink.failed(t, describe_error(exc))
+                    remaining[i] -= len(failed)
                 else:
-                    sink.decoded(record.pop("decode_s", 0.0))
-                    sink.finished(task, record)
-                remaining[i] -= 1
+                    if kind == "decode":
+                        sink.decoded(result)
+                        submit_runs(i)
+                        continue
+                    assert task is not None
+                    sink.decoded(result.pop("decode_s", 0.0))
+                    sink.finished(task, result)
+                    remaining[i] -= 1
                 if remaining[i] == 0:
                     remove_frames(config, work[i][1])
-            for fut in decodes:
-                if fut.status == "finished":
-                    sink.decoded(fut.result())
         except BaseException:
-            client.cancel(list(futures) + decodes)
+            client.cancel(list(pending))
             raise

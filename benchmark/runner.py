@@ -138,7 +138,9 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
     if progress and jobs:
         progress(done[0], len(jobs), "cached" if done[0] else "starting")
     if tasks_by_clip:
-        _check_space(clips, tasks_by_clip, config, 1 if config.jobs <= 1 or config.scheduler else config.jobs)
+        # Clips decoded at once: one serially, up to `jobs` on the pool, possibly all on a cluster.
+        at_once = len(tasks_by_clip) if config.scheduler else 1 if config.jobs <= 1 else config.jobs
+        _check_space(clips, tasks_by_clip, config, at_once)
         config.cache_dir.mkdir(parents=True, exist_ok=True)
         # Longest clips first (run time grows with the number of frames more than with their size), so
         # that a long job does not start last and leave the other cores idle.
