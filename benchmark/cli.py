@@ -36,8 +36,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--upscale", action="store_true",
                         help="also evaluate widths larger than a clip's own (skipped by default)")
     parser.add_argument("--protocol", default="onepass",
-                        help="onepass (init once on the first visible frame, never re-init; default) or "
-                             "reinit (re-initialise after a failure, VOT-style)")
+                        help="onepass (init once on the first visible frame, never re-init; default), "
+                             "reinit (re-initialise after a failure, VOT-style), realtime (a bare tracker on "
+                             "a simulated clock: it sees only the frames it keeps up with) or pipeline (the "
+                             "daemon's own tracker loop and detector on a simulated clock)")
+    parser.add_argument("--config", default=None, metavar="FILE.yaml",
+                        help="pipeline: the daemon config (its schema; default: the daemon's defaults); "
+                             "--param SECTION.KEY=VALUE overrides a key of it, "
+                             "e.g. reinit.verify_interval_s=0.5")
+    parser.add_argument("--cost", default="table",
+                        help="pipeline/realtime: time of a tracker call and a detection on the simulated "
+                             "machine: table (per-model defaults, the default), measured, or items "
+                             "tracker=25ms,detector=40ms,scale=2")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="pipeline/realtime: frame rate of the simulated source "
+                             "(default: each clip's own)")
+    parser.add_argument("--no-select", action="store_true",
+                        help="pipeline: no target selection; the daemon acquires the target by itself")
     parser.add_argument("--runs", type=int, default=1,
                         help="runs per (clip, resolution, tracker) (default 1)")
     parser.add_argument("--param", action="append", default=[], metavar="TRACKER.KEY=VALUE",
@@ -57,6 +72,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # --- argument checks --------------------------------------------------------------------------------
+
+
+def split_daemon_params(items: list[str]) -> tuple[list[str], list[tuple[str, Any]]]:
+    """(tracker parameters, daemon config overrides): items whose first part is a config section."""
+    from benchmark.pipeline import DAEMON_SECTIONS
+
+    tracker_items, overrides = [], []
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if sep and key.partition(".")[0] in DAEMON_SECTIONS:
+            try:
+                value = yaml.safe_load(raw)
+            except yaml.YAMLError:
+                value = raw
+            overrides.append((key, value))
+        else:
+            tracker_items.append(item)
+    return tracker_items, overrides
+
+
+def make_protocol(args: argparse.Namespace, overrides: list[tuple[str, Any]]) -> Any:
+    """The --protocol with its options (--config, --param overrides, --cost, --fps, --no-select)."""
+    from benchmark.replay import get_protocol
+
+    timed = args.protocol in ("pipeline", "realtime")
+    if not timed and (args.config or overrides or args.fps or args.no_select or args.cost != "table"):
+        raise FlycamError("--config, --cost, --fps, --no-select and daemon --param keys need "
+                          "--protocol pipeline (or realtime for --cost/--fps)")
+    if args.fps is not None and not args.fps > 0:
+        raise FlycamError(f"--fps must be > 0, got {args.fps}")
+    if not timed:
+        return get_protocol(args.protocol)
+    from benchmark.pipeline import Pipeline, Realtime, daemon_config, parse_costs
+
+    costs = parse_costs(args.cost)
+    if args.protocol == "realtime":
+        if args.config or overrides or args.no_select:
+            raise FlycamError("--config, --no-select and daemon --param keys need --protocol pipeline")
+        return Realtime(costs=costs, fps=args.fps)
+    return Pipeline(config=daemon_config(args.config, overrides), costs=costs, fps=args.fps,
+                    select=not args.no_select)
 
 
 def parse_params(items: list[str], tracker_names: list[str]) -> dict[str, dict[str, Any]]:
@@ -175,17 +231,20 @@ def _clock(seconds: float | None) -> str:
 def main(args: argparse.Namespace) -> int:
     """Run the benchmark and print the summary table by tracker and resolution."""
     from benchmark import outputs
-    from benchmark.replay import get_protocol
     from benchmark.runner import BenchmarkConfig, parse_resolutions, run_benchmark
 
     _check_numbers(args)
     resolutions = parse_resolutions(args.res)
-    protocol = get_protocol(args.protocol)
-    names = select_trackers(args.trackers)
+    tracker_items, overrides = split_daemon_params(args.param)
+    protocol = make_protocol(args, overrides)
+    if args.protocol == "pipeline" and args.trackers is None:
+        names = [protocol.config.tracker.name]  # the config's tracker
+    else:
+        names = select_trackers(args.trackers)
     if not names:
         raise FlycamError("no usable tracker: see `flycamd trackers` "
                           "(set FLYCAMD_MODELS for the DNN trackers)")
-    params = parse_params(args.param, names)
+    params = parse_params(tracker_items, names)
     clips = load_clips(args)
     out_dir = Path(args.out or (DEMO_OUT if args.demo else DEFAULT_OUT))
     config = BenchmarkConfig(trackers=names, out_dir=out_dir, resolutions=resolutions, protocol=protocol,
@@ -218,6 +277,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"warning: {n_errors} tracker errors were recorded as failures (see results.json runs[].extra)",
               file=sys.stderr)
     print(table, end="" if table.endswith("\n") else "\n")
+    from benchmark.coverage_table import write_coverage_table
+
+    print(write_coverage_table(out_dir, rows, result.records))
     if args.trackers is None:
         from flycamd import trackers
 

@@ -189,7 +189,9 @@ def write_trajectories(out_dir: Path, result: BenchmarkResult) -> None:
     """trajectories/<clip>__<res>__<tracker>__<protocol>__<run>.csv for every run."""
     folder = out_dir / "trajectories"
     for record, job in zip(result.records, result.jobs, strict=True):
-        fileio.write_atomic(folder / f"{job.stem}.csv", csv_text(TRAJECTORY_COLUMNS, record["trajectory"]))
+        rows = record["trajectory"]
+        columns = TRAJECTORY_COLUMNS + (("state", "event") if rows and len(rows[0]) == 12 else ())
+        fileio.write_atomic(folder / f"{job.stem}.csv", csv_text(columns, rows))
 
 
 def mean_curves(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:

@@ -42,7 +42,9 @@ class Trajectory:
     results: list[TrackResult | None]
     init_boxes: dict[int, Box] = field(default_factory=dict)  # 0-based frame index -> box given at init
     errors: list[str] = field(default_factory=list)  # "frame N: what went wrong"
-    failures: int = 0  # re-initialisations triggered (reinit protocol)
+    failures: int = 0  # re-initialisations triggered (reinit protocol), losses (pipeline)
+    states: list[str] | None = None  # per frame, the daemon's state (pipeline protocol)
+    events: list[str] | None = None  # per frame, what the policy did, e.g. 'init:lost' (pipeline)
 
     @property
     def n_frames(self) -> int:
@@ -164,8 +166,12 @@ class Protocol(ABC):
 
     @abstractmethod
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],
-            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker") -> Trajectory:
-        """Replay `frames` (one per ground-truth frame) through trackers made by `make_tracker`."""
+            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker", fps: float = 30.0,
+            tracker_name: str = "") -> Trajectory:
+        """Replay `frames` (one per ground-truth frame) through trackers made by `make_tracker`.
+
+        `fps` is the clip's frame rate and `tracker_name` the registry name (for the timed protocols).
+        """
 
     @staticmethod
     def _check(frames: Sequence[np.ndarray], ground_truth: Sequence[GroundTruthFrame], label: str) -> None:
@@ -179,7 +185,8 @@ class OnePass(Protocol):
     name = "onepass"
 
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],
-            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker") -> Trajectory:
+            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker", fps: float = 30.0,
+            tracker_name: str = "") -> Trajectory:
         """Replay once; a clip whose object is never visible gives no scored frame."""
         self._check(frames, ground_truth, label)
         trajectory = Trajectory([None] * len(frames))
@@ -208,7 +215,8 @@ class Reinit(Protocol):
         return gt.has_object and (not result.has_hypothesis or gt.box.iou(result.box) <= 0.0)
 
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],
-            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker") -> Trajectory:
+            ground_truth: Sequence[GroundTruthFrame], label: str = "tracker", fps: float = 30.0,
+            tracker_name: str = "") -> Trajectory:
         """Replay with re-initialisation after each failure."""
         self._check(frames, ground_truth, label)
         trajectory = Trajectory([None] * len(frames))
@@ -223,7 +231,20 @@ class Reinit(Protocol):
         return trajectory
 
 
-PROTOCOLS: dict[str, Callable[[], Protocol]] = {"onepass": OnePass, "reinit": Reinit}
+def _pipeline() -> Protocol:
+    from benchmark.pipeline import Pipeline
+
+    return Pipeline()
+
+
+def _realtime() -> Protocol:
+    from benchmark.pipeline import Realtime
+
+    return Realtime()
+
+
+PROTOCOLS: dict[str, Callable[[], Protocol]] = {"onepass": OnePass, "reinit": Reinit, "pipeline": _pipeline,
+                                                "realtime": _realtime}
 
 
 def get_protocol(name: str) -> Protocol:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark import metrics
+from benchmark import coverage, metrics
 from benchmark.replay import Trajectory
 from flycamd.core import Box, GroundTruthFrame, TrackResult
 
@@ -23,16 +23,20 @@ def trajectory_rows(trajectory: Trajectory, width: int, height: int) -> list[lis
     """Rows frame,x,y,w,h,ok,confidence,seconds,width,height for every frame (None = empty cell).
 
     Unscored frames have an empty `ok`; an initialisation frame carries the box the tracker was given.
+    Pipeline trajectories add `state` and `event`.
     """
     rows = []
     for i, result in enumerate(trajectory.results):
         box = result.box if result is not None else trajectory.init_boxes.get(i)
         xywh = [box.x, box.y, box.w, box.h] if box is not None else [None] * 4
         if result is None:
-            rows.append([i + 1, *xywh, None, None, None, width, height])
+            row = [i + 1, *xywh, None, None, None, width, height]
         else:
-            rows.append([i + 1, *xywh, int(result.ok), _fmt_number(result.confidence), result.seconds,
-                         width, height])
+            row = [i + 1, *xywh, int(result.ok), _fmt_number(result.confidence), result.seconds, width,
+                   height]
+        if trajectory.states is not None and trajectory.events is not None:
+            row += [trajectory.states[i], trajectory.events[i]]
+        rows.append(row)
     return rows
 
 
@@ -42,6 +46,8 @@ def score(trajectory: Trajectory, ground_truth: Sequence[GroundTruthFrame], size
     gt, hyp = trajectory.scored(ground_truth)
     values = metrics.evaluate(gt, hyp, width=size[0], height=size[1], native_width=native[0],
                               native_height=native[1], t_iou=t_iou, t_dist=t_dist)
+    values["coverage"] = coverage.coverage(gt, hyp, t_iou)
+    values["absence"] = coverage.absence_honesty(gt, hyp)
     sx, sy = native[0] / size[0], native[1] / size[1]
     success = metrics.success_curve(gt, hyp)
     precision = metrics.precision_curve(gt, hyp, scale=(sx, sy))
@@ -65,7 +71,8 @@ def trajectory_from_rows(rows: Sequence[Sequence[Any]]) -> Trajectory:
     """Rebuild a Trajectory from trajectory rows (as stored in a record)."""
     results: list[TrackResult | None] = []
     init_boxes = {}
-    for i, (_, x, y, w, h, ok, conf, seconds, _, _) in enumerate(rows):
+    extra = [list(row[10:12]) for row in rows if len(row) >= 12]
+    for i, (_, x, y, w, h, ok, conf, seconds, _, _, *_) in enumerate(rows):
         box = None if x is None else Box(x, y, w, h)
         if ok is None:
             results.append(None)
@@ -73,4 +80,6 @@ def trajectory_from_rows(rows: Sequence[Sequence[Any]]) -> Trajectory:
                 init_boxes[i] = box
         else:
             results.append(TrackResult(box, bool(ok), conf, seconds))
+    if rows and len(extra) == len(rows):
+        return Trajectory(results, init_boxes, states=[e[0] for e in extra], events=[e[1] for e in extra])
     return Trajectory(results, init_boxes)

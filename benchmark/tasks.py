@@ -51,7 +51,8 @@ def run_task(task: RunTask) -> dict[str, Any]:
 
         assert frames is not None
         start = time.perf_counter()
-        trajectory = task.protocol.run(make_tracker, frames, gt, label=job.label)
+        trajectory = task.protocol.run(make_tracker, frames, gt, label=job.label, fps=job.clip.fps,
+                                       tracker_name=job.tracker)
         wall_s = time.perf_counter() - start
         values, curves = score(trajectory, gt, size, native, task.t_iou, task.t_dist)
         record = {

@@ -127,28 +127,36 @@ def test_stop_and_select_from_the_ground_station(clip, ring):
     assert record.box == Box.from_relative(*rel, 320, 240).clipped(320, 240)
 
 
-def test_verification_reinitialises_or_loses_after_k_disagreements(clip, ring):
+def test_verification_reinitialises_on_confident_disagreement_ignores_lookalikes_and_loses_on_absence(
+        clip, ring):
     frames, gt = clip
     loop = TrackerLoop(
-        _cfg(reinit__verify_failures=2, tracker__initial_box=list(gt[1].to_relative(320, 240))),
+        _cfg(reinit__verify_failures=2, reinit__absence_checks=2,
+             tracker__initial_box=list(gt[1].to_relative(320, 240))),
         ring,
         lambda r: None,
     )
     _feed(ring, frames, 1)
     assert loop.step(0.5).state == TrackState.TRACKING
-    elsewhere = Box(10, 10, 20, 50)
-    _feed(ring, frames, 2)
-    _answer(loop, ring, VERIFY, 2, elsewhere)
-    assert loop.step(0.5).box.iou(elsewhere) == 0.0  # one disagreement is tolerated
-    _feed(ring, frames, 3)
-    _answer(loop, ring, VERIFY, 3, gt[3])  # an agreeing check resets the count
-    loop.step(0.5)
-    for i in (4, 5):
+    elsewhere = Box(10, 10, 20, 50)  # a look-alike far from the track: never taken while tracked
+    for i in (2, 3, 4):
         _feed(ring, frames, i)
         _answer(loop, ring, VERIFY, i, elsewhere)
+        assert loop.step(0.5).box.iou(elsewhere) == 0.0
+    def beside(i: int) -> Box:  # overlapping the track but off it: the tracker drifted
+        return Box(gt[i].x + 0.6 * gt[i].w, gt[i].y, gt[i].w, gt[i].h)
+    _feed(ring, frames, 5)
+    _answer(loop, ring, VERIFY, 5, beside(5))
+    assert loop.step(0.5).box != beside(5)  # one disagreement is tolerated
+    _feed(ring, frames, 6)
+    _answer(loop, ring, VERIFY, 6, gt[6])  # an agreeing check resets the count
+    loop.step(0.5)
+    for i in (7, 8):
+        _feed(ring, frames, i)
+        _answer(loop, ring, VERIFY, i, beside(i))
         record = loop.step(0.5)
-    assert record.state == TrackState.TRACKING and record.box == elsewhere  # init on frame 5, newest
-    for i in (6, 7):
+    assert record.state == TrackState.TRACKING and record.box.iou(beside(8)) > 0.999  # init on frame 8
+    for i in (9, 10):  # csrt reports no score: two checks without the target are an absence
         _feed(ring, frames, i)
         _answer(loop, ring, VERIFY, i, None)
         record = loop.step(0.5)

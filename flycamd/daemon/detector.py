@@ -29,17 +29,24 @@ PURPOSES = {ACQUIRE: "acquire", VERIFY: "verify"}
 
 @dataclass(frozen=True)
 class DetectionRequest:
-    """Tracker -> detector: find the target (acquire) or check the tracked box (verify)."""
+    """Tracker -> detector: find the target (acquire) or check the tracked box (verify).
+
+    `lost_s`: seconds since the target was lost (widens the acquisition gate); `full_frame`: run on the
+    whole frame rather than on a crop around `box`.
+    """
 
     request_id: int
     purpose: int
     box: Box | None  # last known / currently tracked box, for gating
+    lost_s: float = 0.0
+    full_frame: bool = False
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         b = self.box
         mailbox.post(
-            [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4)]
+            [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
+             self.lost_s, 1.0 if self.full_frame else 0.0]
         )
 
     @classmethod
@@ -50,7 +57,7 @@ class DetectionRequest:
             return None
         v = got[1]
         box = Box(v[3], v[4], v[5], v[6]) if v[2] else None
-        return cls(int(v[0]), int(v[1]), box)
+        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]))
 
 
 @dataclass(frozen=True)
@@ -111,16 +118,26 @@ def make_detector(settings: DetectorSettings):  # noqa: ANN201 - a flycamd.detec
 
 
 class AppearanceModel:
-    """Colour histogram of the target, learnt from verified tracks, to re-identify it after a loss.
+    """A multi-view colour template of the target, learnt while it is tracked well.
 
-    Re-acquisition without a box within the gate would otherwise take the most confident person, which
-    in a crowd is often someone else; candidates whose hue/saturation histogram is farther than
-    `max_distance` (Bhattacharyya, 0 = same, 1 = disjoint) from the learnt one are not taken.
+    The drone sees the athlete from every side, so one histogram is not enough: the model keeps up to
+    `max_views` hue/saturation histograms, adding a view when a verified box looks unlike every kept
+    one (Bhattacharyya distance > `NEW_VIEW_DISTANCE`) and blending it into the nearest otherwise. A
+    candidate's distance is its distance to the nearest view (0 = same, 1 = disjoint); re-acquisition
+    takes only candidates within `max_distance`.
     """
 
-    def __init__(self, max_distance: float) -> None:
+    NEW_VIEW_DISTANCE = 0.2
+
+    def __init__(self, max_distance: float, max_views: int = 8) -> None:
         self.max_distance = max_distance
-        self.hist: np.ndarray | None = None
+        self.max_views = max_views
+        self.views: list[np.ndarray] = []
+
+    @property
+    def hist(self) -> np.ndarray | None:
+        """The first view (None until something is learnt)."""
+        return self.views[0] if self.views else None
 
     @staticmethod
     def histogram(frame: np.ndarray, box: Box) -> np.ndarray | None:
@@ -133,24 +150,42 @@ class AppearanceModel:
         x, y, w, h = clipped.to_cv()
         hsv = cv2.cvtColor(frame[y : y + h, x : x + w], cv2.COLOR_BGR2HSV)
         hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256])
-        return cv2.normalize(hist, hist).flatten()
+        return cv2.normalize(hist, hist).flatten().astype(np.float32)
 
-    def learn(self, frame: np.ndarray, box: Box) -> None:
-        """Blend the box's histogram into the model."""
-        hist = self.histogram(frame, box)
-        if hist is not None:
-            self.hist = hist if self.hist is None else 0.7 * self.hist + 0.3 * hist
-
-    def distance(self, frame: np.ndarray, box: Box) -> float:
-        """Distance of a candidate box to the model (0 when nothing is learnt yet)."""
+    @staticmethod
+    def _compare(a: np.ndarray, b: np.ndarray) -> float:
         import cv2
 
+        return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
+
+    def learn(self, frame: np.ndarray, box: Box) -> None:
+        """Add the box's histogram as a new view, or blend it into the nearest view."""
         hist = self.histogram(frame, box)
-        if self.hist is None or hist is None:
+        if hist is None:
+            return
+        if not self.views:
+            self.views.append(hist)
+            return
+        dists = [self._compare(v, hist) for v in self.views]
+        nearest = int(np.argmin(dists))
+        if dists[nearest] > self.NEW_VIEW_DISTANCE and len(self.views) < self.max_views:
+            self.views.append(hist)
+        else:
+            self.views[nearest] = 0.7 * self.views[nearest] + 0.3 * hist
+
+    def distance(self, frame: np.ndarray, box: Box) -> float:
+        """Distance of a candidate box to the nearest view (0 when nothing is learnt yet)."""
+        hist = self.histogram(frame, box)
+        if not self.views or hist is None:
             return 0.0
-        return float(
-            cv2.compareHist(self.hist.astype(np.float32), hist.astype(np.float32), cv2.HISTCMP_BHATTACHARYYA)
-        )
+        return min(self._compare(v, hist) for v in self.views)
+
+
+def widened_jump(lost_s: float, growth_per_s: float) -> float:
+    """Centre-jump gate in last-box diagonals after `lost_s` seconds of loss: 2, growing linearly."""
+    from flycamd.detectors.selection import DEFAULT_MAX_CENTRE_JUMP_BOXES
+
+    return DEFAULT_MAX_CENTRE_JUMP_BOXES * (1.0 + growth_per_s * max(0.0, lost_s))
 
 
 def pick_target(
@@ -159,54 +194,102 @@ def pick_target(
     frame: np.ndarray,
     classes: tuple[int, ...],
     appearance: AppearanceModel,
+    gate_growth_per_s: float = 0.0,
 ):  # noqa: ANN201 - Detection | None
     """The target among `detections` for `request`.
 
-    Verify: only a detection within the gate around the tracked box (another object elsewhere must not
-    take the track over); an agreeing one teaches the appearance model. Acquire: the best match within
-    the gate around the last box, else the most confident detection whose appearance matches the target.
+    Verify: the detection within the gate around the tracked box that best continues it (the tracker
+    judges agreement); one that agrees (IoU >= 0.4) teaches the appearance model. Acquire: among the
+    detections whose appearance matches the target, the best continuation within a gate around the
+    last box that widens with the time since the loss; else the closest in appearance anywhere (the
+    most confident while nothing is learnt).
     """
     from flycamd.detectors import match_score, within_gate
 
     size = (frame.shape[1], frame.shape[0])
     candidates = [d for d in detections if d.class_id in classes]
-    if request.box is not None:
-        gated = [d for d in candidates if within_gate(d, request.box, frame_size=size)]
-        if gated:
-            best = max(gated, key=lambda d: (match_score(d, request.box), d.confidence))
-            if request.purpose != VERIFY:
-                return best
-            if best.box.iou(request.box) >= 0.4:
-                appearance.learn(frame, best.box)
-                return best
-            # A disagreeing detection replaces the track only if it looks like the target.
-            if appearance.hist is None:
-                return None
-            dist = appearance.distance(frame, best.box)
-            logger.debug("verify: disagreeing detection %s at appearance distance %.2f", best.box, dist)
-            return best if dist <= appearance.max_distance else None
-        if request.purpose == VERIFY:
+    if request.purpose == VERIFY:
+        if request.box is None:
             return None
+        gated = [d for d in candidates if within_gate(d, request.box, frame_size=size)]
+        if not gated:
+            return None
+        best = max(gated, key=lambda d: (match_score(d, request.box), d.confidence))
+        if best.box.iou(request.box) >= 0.4:
+            appearance.learn(frame, best.box)
+        return best
     scored = [(appearance.distance(frame, d.box), d) for d in candidates]
-    matching = [d for dist, d in scored if dist <= appearance.max_distance]
-    logger.debug(
-        "acquire: appearance distances %s (model %s)",
-        [round(x, 2) for x, _ in scored],
-        "learnt" if appearance.hist is not None else "empty",
-    )
+    matching = [(dist, d) for dist, d in scored if dist <= appearance.max_distance]
+    logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],
+                 len(appearance.views))
     if not matching:
-        if scored:
-            logger.debug(
-                "no candidate looks like the target (distances %s)", [round(x, 2) for x, _ in scored]
-            )
         return None
-    return max(matching, key=lambda d: d.confidence)
+    if request.box is not None:
+        jump = widened_jump(request.lost_s, gate_growth_per_s)
+        gated = [(dist, d) for dist, d in matching
+                 if within_gate(d, request.box, frame_size=size, max_centre_jump=0.0,
+                                max_centre_jump_boxes=jump, max_scale_change=3.0)]
+        if gated:
+            return max(gated, key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence))[1]
+    if not appearance.views:
+        return max(matching, key=lambda t: t[1].confidence)[1]
+    return min(matching, key=lambda t: (t[0], -t[1].confidence))[1]
+
+
+def crop_around(box: Box, width: int, height: int, side: float) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) of a square of `side` px centred on `box`, shifted inside the frame."""
+    side_w, side_h = int(min(width, side)), int(min(height, side))
+    cx, cy = box.centre()
+    x0 = int(round(min(max(0.0, cx - side_w / 2), width - side_w)))
+    y0 = int(round(min(max(0.0, cy - side_h / 2), height - side_h)))
+    return x0, y0, x0 + side_w, y0 + side_h
+
+
+class DetectorService:
+    """What the detector process does for one request: detect (on a crop or the whole frame), pick.
+
+    A request with a box and without `full_frame` is answered from a crop centred on the box, of side
+    max(network input, `crop_scale` x the box's longer side, widened with the time since loss), so the
+    network sees small people at (near) native resolution; the detections are mapped back to the frame.
+    """
+
+    def __init__(self, detector: object, cfg: DaemonConfig) -> None:
+        self.detector = detector
+        self.classes = tuple(cfg.detector.classes)
+        self.reinit = cfg.reinit
+        self.appearance = AppearanceModel(cfg.reinit.appearance_max_distance)
+        self.crop_px = float(cfg.detector.input_size or getattr(detector, "input_size", 416) or 416)
+
+    def detect(self, frame: np.ndarray, request: DetectionRequest) -> list:
+        """Detections for the request, in the frame's pixels."""
+        from flycamd.core import Detection
+
+        if request.box is None or request.full_frame or self.reinit.crop_scale <= 0:
+            return self.detector.detect(frame)
+        height, width = frame.shape[:2]
+        grow = 1.0 + self.reinit.gate_growth_per_s * request.lost_s
+        side = max(self.crop_px, self.reinit.crop_scale * grow * max(request.box.w, request.box.h))
+        x0, y0, x1, y1 = crop_around(request.box, width, height, side)
+        found = self.detector.detect(np.ascontiguousarray(frame[y0:y1, x0:x1]))
+        return [Detection(Box(d.box.x + x0, d.box.y + y0, d.box.w, d.box.h), d.class_id, d.confidence,
+                          d.class_name) for d in found]
+
+    def answer(self, request: DetectionRequest, index: int, frame: np.ndarray, capture_ts: float,
+               timer: object = time.perf_counter) -> DetectionAnswer:
+        """Run the detector for `request` on frame `index` and pick the target."""
+        start = timer()
+        detections = self.detect(frame, request)
+        inference_s = timer() - start
+        target = pick_target(detections, request, frame, self.classes, self.appearance,
+                             self.reinit.gate_growth_per_s)
+        return DetectionAnswer(request.request_id, request.purpose, index, capture_ts, len(detections),
+                               target.box if target else None, target.confidence if target else 0.0,
+                               inference_s)
 
 
 def detector_main(ctx: ChildContext, cfg: DaemonConfig, ring_spec: RingSpec) -> int:
     """Serve detection requests until the pipeline stops."""
-    detector = make_detector(cfg.detector)
-    appearance = AppearanceModel(cfg.reinit.appearance_max_distance)
+    service = DetectorService(make_detector(cfg.detector), cfg)
     ring = FrameRing.attach(ring_spec)
     requests, answers = ring.mailbox(REQUEST_MAILBOX), ring.mailbox(ANSWER_MAILBOX)
     bell = ring.doorbell("requests")
@@ -227,31 +310,14 @@ def detector_main(ctx: ChildContext, cfg: DaemonConfig, ring_spec: RingSpec) -> 
                 time.sleep(0.005)
                 continue
             index, frame, capture_ts = got
-            start = time.perf_counter()
-            detections = detector.detect(frame)
-            inference_s = time.perf_counter() - start
-            target = pick_target(detections, request, frame, tuple(cfg.detector.classes), appearance)
-            DetectionAnswer(
-                request.request_id,
-                request.purpose,
-                index,
-                capture_ts,
-                len(detections),
-                target.box if target else None,
-                target.confidence if target else 0.0,
-                inference_s,
-            ).post(answers)
+            answer = service.answer(request, index, frame, capture_ts)
+            answer.post(answers)
             answered = request.request_id
-            metrics.DETECTOR_INFERENCE.observe(inference_s)
+            metrics.DETECTOR_INFERENCE.observe(answer.inference_s)
             metrics.DETECTOR_RUNS.labels(purpose=PURPOSES.get(request.purpose, "acquire")).inc()
-            metrics.DETECTIONS.inc(len(detections))
-            logger.debug(
-                "frame %d: %d detections, target %s (%.0f ms)",
-                index,
-                len(detections),
-                target.box if target else None,
-                inference_s * 1e3,
-            )
+            metrics.DETECTIONS.inc(answer.n_detections)
+            logger.debug("frame %d: %d detections, target %s (%.0f ms)", index, answer.n_detections,
+                         answer.target, answer.inference_s * 1e3)
     finally:
         bell.close()
         ring.close()

@@ -161,6 +161,45 @@ class ReinitSettings:
         4.0, "a tracked box narrower or lower than this many pixels counts as a failure", min=0.0, max=10000
     )
 
+    confident_score: float = opt(
+        0.5,
+        "a tracker score at or above this means the tracker is confident in its box: detector misses "
+        "never end such a track, and a detection that does not even touch it is a look-alike",
+        min=0.0,
+        max=1.0,
+    )
+    absence_checks: int = opt(
+        3,
+        "consecutive checks finding no target near the track (while the tracker is not confident, or "
+        "reports no score) before the target counts as absent and is lost",
+        min=1,
+        max=1000,
+    )
+    disagree_conf: float = opt(
+        0.5, "only a detection at least this confident can disagree with (and re-initialise) a track",
+        min=0.0, max=1.0,
+    )
+    full_frame_every: int = opt(
+        3,
+        "while searching with a last known box, every this many detection requests cover the whole "
+        "frame; the others a crop around the box at native resolution",
+        min=1,
+        max=1000,
+    )
+    crop_scale: float = opt(
+        6.0,
+        "detection crop side in multiples of the box's longer side (at least the network input; "
+        "0: always the whole frame)",
+        min=0.0,
+        max=100.0,
+    )
+    gate_growth_per_s: float = opt(
+        0.5,
+        "after a loss, the acquisition gate and crop grow by this fraction of their size per second",
+        min=0.0,
+        max=100.0,
+    )
+
     def validate(self) -> None:
         """Nothing cross-field yet; bounds are per key."""
 

@@ -1,0 +1,321 @@
+"""The one tracker-run loop: per-frame tracking with acquisition, re-initialisation, verification, loss.
+
+`TrackRun` is the daemon's tracker logic without any process, ring or wall clock: it takes
+
+- a clock (`() -> seconds`), read for every timed decision (verification interval, search pacing,
+  request timeouts);
+- a frame store (`read(index) -> frame | None`), for latency compensation on old frames;
+- a detector link (`post(DetectionRequest)`, `take() -> DetectionAnswer | None`), the detector
+  process or anything that answers like it.
+
+The daemon's tracker process (`flycamd.daemon.tracker.TrackerLoop`) drives it over the shared-memory
+ring; the benchmark's `pipeline` protocol drives it over a clip on a simulated clock. Both call
+`process(index, frame)` for each frame the tracker takes, then `finish(index, result)`.
+
+States: `searching` (no target yet, or stopped by the ground station), `tracking`, `lost` (had a target
+and lost it; the detector is asked to find it again; the tracker, if it still exists, keeps updating
+and may recover by itself).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from flycamd import trackers
+from flycamd.core import Box, TrackResult, TrackState
+from flycamd.daemon import metrics
+from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer, DetectionRequest
+from flycamd.daemon.policy import (
+    LOSE,
+    REINIT,
+    Acquisition,
+    LossPolicy,
+    TrackCheck,
+    Verification,
+    catch_up,
+)
+from flycamd.daemon.settings import DaemonConfig
+
+logger = logging.getLogger(__name__)
+
+SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
+HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
+
+
+class DetectorLink(Protocol):
+    """How the loop talks to the detector: post a request, take the latest answer (or None)."""
+
+    def post(self, request: DetectionRequest) -> None:
+        """Send a request (replacing any earlier one)."""
+
+    def take(self) -> DetectionAnswer | None:
+        """The latest answer, or None."""
+
+
+@dataclass
+class Step:
+    """The outcome of one frame: the result to publish, the state after it, what happened."""
+
+    result: TrackResult | None
+    state: TrackState
+    event: str = ""
+
+
+class TrackRun:
+    """The tracker's per-frame logic (module doc); `process` then `finish` for every frame taken."""
+
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        read_frame: Callable[[int], np.ndarray | None],
+        detector: DetectorLink,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        make_tracker: Callable[[], Any] | None = None,
+        initial_box: list[float] | None = None,
+        last_box: Box | None = None,
+        ever_tracked: bool = False,
+        request_id_base: int = 0,
+        max_catchup_lag: int | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.read_frame = read_frame
+        self.detector = detector
+        self.clock = clock
+        self.make_tracker = make_tracker or (lambda: trackers.create(cfg.tracker.name))
+        self.initial_box = initial_box
+        self.last_box = last_box  # last good box, for gating the next acquisition
+        self.ever_tracked = ever_tracked
+        self.max_catchup_lag = max_catchup_lag  # how far back the frame store reaches (initial box)
+        r = cfg.reinit
+        self.check = TrackCheck(cfg.tracker.score_threshold, r.min_box_px)
+        self.loss = LossPolicy(r.failure_frames)
+        self.acquisition = Acquisition(SEARCH_INTERVAL_S, r.full_frame_every)
+        self.verification = Verification(r)
+        self.state = TrackState.SEARCHING
+        self.tracker: Any = None
+        self.paused = not r.auto_acquire  # true after a ground-station "stop"
+        self.history: OrderedDict[int, tuple[Box | None, float | None]] = OrderedDict()
+        self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
+        self.pending_selection: tuple | None = None
+        self.last_index = 0
+        self._next_id = request_id_base
+        self._event = ""
+        self.on_state: Callable[[TrackState], None] | None = None
+
+    # --- one frame -----------------------------------------------------------------------------
+    def select(self, selection: tuple) -> None:
+        """Queue a ground-station message: ('select', (rx, ry, rw, rh)[, frame_index]) or ('stop',)."""
+        self.pending_selection = selection
+
+    def process(self, index: int, frame: np.ndarray) -> Step:
+        """Track frame `index` (1-based): selections, answers, the tracker update."""
+        self.last_index = index
+        self._event = ""
+        result = self._process(index, frame)
+        return Step(result, self.state, self._event)
+
+    def _process(self, index: int, frame: np.ndarray) -> TrackResult | None:
+        height, width = frame.shape[:2]
+        if self.pending_selection is not None:
+            selection, self.pending_selection = self.pending_selection, None
+            handled = self._apply_selection(selection, index, frame)
+            if handled is not None or self.tracker is None:
+                return handled
+        if self.initial_box is not None:
+            # The box describes frame 1: the tracker may start a few frames later (process start-up),
+            # so initialise on frame 1 and catch up, as for a detection, while the store still holds it.
+            box = Box.from_relative(*self.initial_box, width, height)
+            self.initial_box = None
+            if index == 1:
+                return self._init_on(frame, box, "initial_box")
+            return self._init_compensated(1, box, index, frame, "initial_box", self.max_catchup_lag)
+        answer = self.detector.take()
+        if answer is not None and self.pending is not None and answer.request_id == self.pending[0]:
+            self.pending = None
+            reinit = self._on_answer(answer, index, frame)
+            if reinit is not None:
+                return reinit
+        if self.tracker is None:
+            return None
+        start = time.perf_counter()
+        result = self.tracker.update(frame)
+        metrics.TRACKER_UPDATE.observe(time.perf_counter() - start)
+        return self._checked(result, width, height)
+
+    def resume(self, frame: np.ndarray) -> TrackResult | None:
+        """After a config reload: re-initialise on the last good box (None if there is none)."""
+        return None if self.last_box is None else self._init_on(frame, self.last_box, "reload")
+
+    def _apply_selection(self, selection: tuple, index: int, frame: np.ndarray) -> TrackResult | None:
+        if selection and selection[0] == "stop":
+            logger.info("frame %d: tracking stopped by the ground station", index)
+            self.tracker, self.paused, self.pending = None, True, None
+            self._set_state(TrackState.SEARCHING, "stop")
+            return None
+        if selection and selection[0] == "select" and len(selection) > 1:
+            rx, ry, rw, rh = (float(v) for v in selection[1])
+            box = Box.from_relative(rx, ry, rw, rh, frame.shape[1], frame.shape[0])
+            self.paused = False
+            logger.info("frame %d: target selected at %s", index, box)
+            on = int(selection[2]) if len(selection) > 2 and selection[2] else index
+            if on < index:
+                return self._init_compensated(on, box, index, frame, "select")
+            return self._init_on(frame, box, "select")
+        logger.warning("ignoring unknown selection message %r", selection)
+        return None
+
+    def _init_on(self, frame: np.ndarray, box: Box, reason: str) -> TrackResult | None:
+        clipped = box.clipped(frame.shape[1], frame.shape[0])
+        if clipped is None or clipped.w < 2 or clipped.h < 2:
+            logger.warning("cannot initialise on %s: outside the frame", box)
+            return None
+        self.tracker = self.make_tracker()
+        self.tracker.init(frame, clipped)
+        self._now_tracking(reason)
+        return TrackResult(clipped, True, None)
+
+    def _now_tracking(self, reason: str) -> None:
+        metrics.REINITS.labels(reason=reason).inc()
+        self.ever_tracked = True
+        self.loss.reset()
+        self.verification.reset(self.clock())
+        self.pending = None
+        self._set_state(TrackState.TRACKING, f"init:{reason}")
+
+    def _checked(self, result: TrackResult, width: int, height: int) -> TrackResult:
+        cause = self.check.cause(result, width, height)
+        if cause is not None:
+            if self.loss.on_failure():
+                self._lose(cause)
+            elif self.state != TrackState.LOST:
+                metrics.TRACK_FAILURES.labels(cause=cause).inc()
+                self._set_state(TrackState.LOST, f"lost:{cause}")  # still updating: it may recover
+                self.acquisition.reset(self.clock())
+            return TrackResult(None, False, result.confidence, result.seconds)
+        if self.state != TrackState.TRACKING:
+            self._set_state(TrackState.TRACKING, "recovered")
+            self.verification.reset(self.clock())
+        self.loss.reset()
+        return result
+
+    def _lose(self, cause: str) -> None:
+        logger.info("target lost (%s) at frame %d", cause, self.last_index)
+        if self.state != TrackState.LOST:
+            metrics.TRACK_FAILURES.labels(cause=cause).inc()
+            self.acquisition.reset(self.clock())
+        self.tracker = None
+        self.pending = None
+        self._set_state(TrackState.LOST, f"drop:{cause}")
+
+    # --- detections ----------------------------------------------------------------------------
+    def _on_answer(self, answer: DetectionAnswer, index: int, frame: np.ndarray) -> TrackResult | None:
+        metrics.DETECTION_LATENCY.observe(max(0.0, self.clock() - answer.capture_ts))
+        if answer.purpose == ACQUIRE:
+            if self.state == TrackState.TRACKING or self.paused:
+                return None
+            if answer.target is None:
+                self.acquisition.nothing_found(self.clock())
+                return None
+            reason = "lost" if self.ever_tracked else "start"
+            return self._init_compensated(answer.frame_index, answer.target, index, frame, reason)
+        if self.state != TrackState.TRACKING:
+            return None
+        self.verification.schedule(self.clock())
+        tracked, score = self._track_at(answer.frame_index)
+        verdict = self.verification.judge(answer.target, answer.confidence, tracked, score)
+        self._event = verdict.event
+        if verdict.action == LOSE:
+            logger.info("frame %d: the detector confirms the target's absence: lost", index)
+            self._lose("absent")
+            self._event = verdict.event
+            return TrackResult(None, False)
+        if verdict.action == REINIT and answer.target is not None:
+            logger.info("frame %d: a confident detection disagrees with the track: re-initialising", index)
+            result = self._init_compensated(answer.frame_index, answer.target, index, frame, "verify")
+            self._event = verdict.event
+            return result
+        return None
+
+    def _track_at(self, index: int) -> tuple[Box | None, float | None]:
+        if index in self.history:
+            return self.history[index]
+        earlier = [i for i in self.history if i <= index]
+        return self.history[earlier[-1]] if earlier else (None, None)
+
+    def _init_compensated(
+        self, k: int, box: Box, index: int, frame: np.ndarray, reason: str, max_lag: int | None = None
+    ) -> TrackResult | None:
+        """Initialise on frame k with `box` and fast-forward to `index`, or on `index` directly.
+
+        `max_lag` defaults to `reinit.max_catchup_frames`.
+        """
+        lag = index - k
+        max_lag = self.cfg.reinit.max_catchup_frames if max_lag is None else max_lag
+        if 0 < lag <= max_lag:
+            start = time.perf_counter()
+            got = catch_up(self.make_tracker, k, box, index, frame, self.read_frame)
+            if got is not None:
+                catchup_s = time.perf_counter() - start
+                metrics.CATCHUP.observe(catchup_s)
+                metrics.CATCHUP_FRAMES.inc(lag)
+                self.tracker, result = got
+                logger.info("frame %d: re-initialised (%s) on frame %d at %s, caught up %d frames in "
+                            "%.0f ms to %s", index, reason, k, box, lag, catchup_s * 1e3, result.box)
+                self._now_tracking(reason)
+                return self._checked(result, frame.shape[1], frame.shape[0])
+        logger.info("frame %d: re-initialised (%s) on the newest frame with the box of frame %d: %s",
+                    index, reason, k, box)
+        return self._init_on(frame, box, reason)
+
+    def _maybe_request(self) -> None:
+        now = self.clock()
+        if self.pending is not None:
+            if now - self.pending[2] < self.cfg.detector.request_timeout_s:
+                return
+            logger.warning("detection request %d unanswered after %.1f s; re-sending", self.pending[0],
+                           now - self.pending[2])
+            self.pending = None
+        if self.state != TrackState.TRACKING:
+            if self.paused or not self.acquisition.due(now):
+                return
+            box = self.last_box
+            full = self.acquisition.full_frame(box is not None)
+            request = DetectionRequest(0, ACQUIRE, box, self.acquisition.lost_for(now), full)
+        else:
+            if not self.verification.due(now):
+                return
+            request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
+        self._next_id += 1
+        request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
+                                   request.full_frame)
+        self.detector.post(request)
+        self.pending = (self._next_id, request.purpose, now)
+
+    # --- outputs -------------------------------------------------------------------------------
+    def finish(self, index: int, result: TrackResult | None) -> Box | None:
+        """After frame `index`: remember its box, ask the detector if due; the published box."""
+        box = result.box if result is not None and result.has_hypothesis else None
+        if box is not None:
+            self.last_box = box
+        self.history[index] = (box, result.confidence if result is not None else None)
+        while len(self.history) > HISTORY_FRAMES:
+            self.history.popitem(last=False)
+        self._maybe_request()
+        return box
+
+    def _set_state(self, state: TrackState, event: str = "") -> None:
+        if event:
+            self._event = event
+        if state != self.state:
+            logger.info("state %s -> %s at frame %d", self.state, state, self.last_index)
+        self.state = state
+        if self.on_state is not None:
+            self.on_state(state)
