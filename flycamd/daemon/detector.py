@@ -40,13 +40,14 @@ class DetectionRequest:
     box: Box | None  # last known / currently tracked box, for gating
     lost_s: float = 0.0
     full_frame: bool = False
+    target_id: int = 0  # changes with each ground-station selection: a new target to learn
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         b = self.box
         mailbox.post(
             [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
-             self.lost_s, 1.0 if self.full_frame else 0.0]
+             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id]
         )
 
     @classmethod
@@ -57,12 +58,16 @@ class DetectionRequest:
             return None
         v = got[1]
         box = Box(v[3], v[4], v[5], v[6]) if v[2] else None
-        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]))
+        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]))
 
 
 @dataclass(frozen=True)
 class DetectionAnswer:
-    """Detector -> tracker: the target found on frame `frame_index` (or None), and how long it took."""
+    """Detector -> tracker: the target found on frame `frame_index` (or None), and how long it took.
+
+    `track_distance`: appearance distance of the request's box on that frame to the target's template
+    (-1 while nothing is learnt): high when the track sits on background rather than on the target.
+    """
 
     request_id: int
     purpose: int
@@ -72,6 +77,8 @@ class DetectionAnswer:
     target: Box | None
     confidence: float
     inference_s: float
+    track_distance: float = -1.0
+    target_distance: float = -1.0  # the same for the target box
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the answer mailbox."""
@@ -87,6 +94,8 @@ class DetectionAnswer:
                 *((t.x, t.y, t.w, t.h) if t else (0,) * 4),
                 self.confidence,
                 self.inference_s,
+                self.track_distance,
+                self.target_distance,
             ]
         )
 
@@ -99,7 +108,8 @@ class DetectionAnswer:
         v = got[1]
         target = Box(v[6], v[7], v[8], v[9]) if v[5] else None
         return cls(
-            int(v[0]), int(v[1]), int(v[2]), float(v[3]), int(v[4]), target, float(v[10]), float(v[11])
+            int(v[0]), int(v[1]), int(v[2]), float(v[3]), int(v[4]), target, float(v[10]), float(v[11]),
+            float(v[12]), float(v[13]),
         )
 
 
@@ -181,6 +191,17 @@ class AppearanceModel:
         return min(self._compare(v, hist) for v in self.views)
 
 
+MAX_ASPECT_CHANGE = 1.8  # a detection of another shape than the target (a whole person for a face) is not it
+
+
+def similar_shape(box: Box, ref: Box, max_change: float = MAX_ASPECT_CHANGE) -> bool:
+    """True iff the aspect ratios (w / h) of the two boxes differ by at most the factor `max_change`."""
+    if box.h <= 0 or ref.h <= 0 or box.w <= 0 or ref.w <= 0:
+        return False
+    ratio = (box.w / box.h) / (ref.w / ref.h)
+    return 1.0 / max_change <= ratio <= max_change
+
+
 def widened_jump(lost_s: float, growth_per_s: float) -> float:
     """Centre-jump gate in last-box diagonals after `lost_s` seconds of loss: 2, growing linearly."""
     from flycamd.detectors.selection import DEFAULT_MAX_CENTRE_JUMP_BOXES
@@ -211,7 +232,8 @@ def pick_target(
     if request.purpose == VERIFY:
         if request.box is None:
             return None
-        gated = [d for d in candidates if within_gate(d, request.box, frame_size=size)]
+        gated = [d for d in candidates
+                 if within_gate(d, request.box, frame_size=size) and similar_shape(d.box, request.box)]
         if not gated:
             return None
         best = max(gated, key=lambda d: (match_score(d, request.box), d.confidence))
@@ -226,11 +248,14 @@ def pick_target(
         return None
     if request.box is not None:
         jump = widened_jump(request.lost_s, gate_growth_per_s)
+        matching = [(dist, d) for dist, d in matching if similar_shape(d.box, request.box)]
         gated = [(dist, d) for dist, d in matching
                  if within_gate(d, request.box, frame_size=size, max_centre_jump=0.0,
                                 max_centre_jump_boxes=jump, max_scale_change=3.0)]
         if gated:
             return max(gated, key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence))[1]
+    if not matching:
+        return None
     if not appearance.views:
         return max(matching, key=lambda t: t[1].confidence)[1]
     return min(matching, key=lambda t: (t[0], -t[1].confidence))[1]
@@ -251,6 +276,11 @@ class DetectorService:
     A request with a box and without `full_frame` is answered from a crop centred on the box, of side
     max(network input, `crop_scale` x the box's longer side, widened with the time since loss), so the
     network sees small people at (near) native resolution; the detections are mapped back to the frame.
+
+    A selected target is re-acquired only once the detector has confirmed it at least once (its
+    appearance template is not empty). The target's class is learnt from the first check that agrees
+    with the track (the ground station may select a car as well as a person); until then a search
+    without a box looks for the first of `detector.classes`, anything else for any of them.
     """
 
     def __init__(self, detector: object, cfg: DaemonConfig) -> None:
@@ -258,6 +288,8 @@ class DetectorService:
         self.classes = tuple(cfg.detector.classes)
         self.reinit = cfg.reinit
         self.appearance = AppearanceModel(cfg.reinit.appearance_max_distance)
+        self.target_id = 0
+        self.target_class: int | None = None
         self.crop_px = float(cfg.detector.input_size or getattr(detector, "input_size", 416) or 416)
 
     def detect(self, frame: np.ndarray, request: DetectionRequest) -> list:
@@ -277,14 +309,36 @@ class DetectorService:
     def answer(self, request: DetectionRequest, index: int, frame: np.ndarray, capture_ts: float,
                timer: object = time.perf_counter) -> DetectionAnswer:
         """Run the detector for `request` on frame `index` and pick the target."""
+        if request.target_id != self.target_id:  # a new selection: forget the old target
+            self.target_id, self.target_class = request.target_id, None
+            self.appearance = AppearanceModel(self.reinit.appearance_max_distance)
         start = timer()
         detections = self.detect(frame, request)
         inference_s = timer() - start
-        target = pick_target(detections, request, frame, self.classes, self.appearance,
-                             self.reinit.gate_growth_per_s)
+        if self.target_class is not None:
+            classes: tuple[int, ...] = (self.target_class,)
+        elif request.purpose == ACQUIRE and request.box is None:
+            classes = self.classes[:1]
+        else:
+            classes = self.classes
+        if request.purpose == ACQUIRE and request.target_id and not self.appearance.views:
+            # A selected target that the detector never confirmed (a face, a tiny rider): any detection
+            # could be someone else, so re-acquisition is left to the tracker.
+            target = None
+        else:
+            target = pick_target(detections, request, frame, classes, self.appearance,
+                                 self.reinit.gate_growth_per_s)
+        if (target is not None and request.purpose == VERIFY and self.target_class is None
+                and request.box is not None and target.box.iou(request.box) >= 0.4):
+            self.target_class = target.class_id
+        track_distance = target_distance = -1.0
+        if request.purpose == VERIFY and request.box is not None and self.appearance.views:
+            track_distance = self.appearance.distance(frame, request.box)
+            if target is not None:
+                target_distance = self.appearance.distance(frame, target.box)
         return DetectionAnswer(request.request_id, request.purpose, index, capture_ts, len(detections),
                                target.box if target else None, target.confidence if target else 0.0,
-                               inference_s)
+                               inference_s, track_distance, target_distance)
 
 
 def detector_main(ctx: ChildContext, cfg: DaemonConfig, ring_spec: RingSpec) -> int:

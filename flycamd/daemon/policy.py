@@ -113,10 +113,13 @@ class Verdict:
 class Verification:
     """Periodic detector checks of a track and their meaning (module doc).
 
-    `confident`: the tracker's own confidence in its box (its score >= `reinit.confident_score`, or
-    no score at all for a tracker that does not report one). A confident track survives any number of
-    detector misses; misses count towards absence only while the tracker is not confident, except for
-    trackers without a score, for which `absence_checks` misses in a row are the only absence signal.
+    `confident`: the tracker's own confidence in its box (its score >= `reinit.confident_score`; a
+    tracker without a score, or whose score carries no information (confident_score 1), is never
+    confident by itself). A confident track survives any number of detector misses. Misses count
+    towards absence only once the detector has confirmed this target (`seen`): a target too small for
+    the detector is missed all the time, and that says nothing about whether it is there. A detection
+    that does not overlap the track is a look-alike and never re-initialises it: a track that has left
+    its target is caught by the misses around it instead.
     """
 
     def __init__(self, settings: ReinitSettings) -> None:
@@ -124,15 +127,20 @@ class Verification:
         self.due_ts = 0.0
         self.disagreements = 0
         self.misses = 0
+        self.seen = False  # the detector has confirmed this target at least once: its misses mean something
+
+    def new_target(self) -> None:
+        """A new target was selected: what the detector saw of the old one no longer counts."""
+        self.seen = False
 
     def reset(self, now: float) -> None:
         """A fresh track: counts cleared, first check after one interval."""
         self.disagreements = self.misses = 0
         self.schedule(now)
 
-    def schedule(self, now: float) -> None:
-        """The next check is one interval from now."""
-        self.due_ts = now + self.s.verify_interval_s
+    def schedule(self, now: float, soon: bool = False) -> None:
+        """The next check is one interval from now (`soon`: at once, to confirm a suspected absence)."""
+        self.due_ts = now if soon else now + self.s.verify_interval_s
 
     def due(self, now: float) -> bool:
         """True when a check should be requested."""
@@ -140,30 +148,41 @@ class Verification:
 
     def confident(self, score: float | None) -> bool:
         """The tracker's own confidence in its current box."""
-        return score is None or score >= self.s.confident_score
+        return score is not None and score >= self.s.confident_score
 
     def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
-              score: float | None) -> Verdict:
-        """The meaning of a check that found `target` (or nothing) for a track at `tracked`."""
+              score: float | None, track_distance: float = -1.0, target_distance: float = -1.0) -> Verdict:
+        """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
+
+        `track_distance`: the tracked box's appearance distance to the target's template (-1: unknown);
+        a miss on a box that still looks like the target is the detector's failure, not an absence.
+        """
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
+            looks_like = 0.0 <= track_distance <= self.s.appearance_max_distance
+            if not self.seen or self.confident(score) or looks_like:
+                return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
             if self.misses < self.s.absence_checks:
                 return Verdict(KEEP, "verify:miss")
-            if score is not None and self.confident(score):
-                return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses = 0
             return Verdict(LOSE, "verify:absent")
         self.misses = 0
         iou = target.iou(tracked)
         if iou >= self.s.verify_iou:
             self.disagreements = 0
+            self.seen = True
             return Verdict(KEEP, "verify:agree")
-        # A confident tracker on a box the detection does not even touch is on the target, and the
-        # detection is a look-alike: never jump to it while the target is tracked.
-        if target_conf < self.s.disagree_conf or (iou <= 0.0 and self.confident(score)):
+        # A detection that does not even touch the track (and none that does: the answer is the best
+        # continuation) is a look-alike while the tracker is confident, or while the track looks more
+        # like the target than it does: never jump to a look-alike while the target is tracked.
+        lookalike = iou <= 0.0 and (
+            self.confident(score)
+            or (track_distance >= 0.0 and not 0.0 <= target_distance <= track_distance)
+        )
+        if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
             return Verdict(KEEP, "verify:lookalike")
         self.disagreements += 1

@@ -107,6 +107,7 @@ class TrackRun:
         self.pending_selection: tuple | None = None
         self.last_index = 0
         self._next_id = request_id_base
+        self.target_id = 0  # counts selections: the detector forgets what it learnt of an earlier target
         self._event = ""
         self.on_state: Callable[[TrackState], None] | None = None
 
@@ -166,6 +167,8 @@ class TrackRun:
             self.paused = False
             logger.info("frame %d: target selected at %s", index, box)
             on = int(selection[2]) if len(selection) > 2 and selection[2] else index
+            self.target_id += 1
+            self.verification.new_target()
             if on < index:
                 return self._init_compensated(on, box, index, frame, "select")
             return self._init_on(frame, box, "select")
@@ -228,9 +231,10 @@ class TrackRun:
             return self._init_compensated(answer.frame_index, answer.target, index, frame, reason)
         if self.state != TrackState.TRACKING:
             return None
-        self.verification.schedule(self.clock())
         tracked, score = self._track_at(answer.frame_index)
-        verdict = self.verification.judge(answer.target, answer.confidence, tracked, score)
+        verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
+                                          answer.track_distance, answer.target_distance)
+        self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
             logger.info("frame %d: the detector confirms the target's absence: lost", index)
@@ -295,7 +299,7 @@ class TrackRun:
             request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
-                                   request.full_frame)
+                                   request.full_frame, self.target_id)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 

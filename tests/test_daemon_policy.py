@@ -1,0 +1,123 @@
+"""The tracker loop's policy pieces, each driven alone with hand-made inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flycamd.config import replace_path
+from flycamd.core import Box, Detection, TrackResult
+from flycamd.daemon.detector import (
+    ACQUIRE,
+    VERIFY,
+    AppearanceModel,
+    DetectionRequest,
+    crop_around,
+    pick_target,
+    similar_shape,
+)
+from flycamd.daemon.policy import KEEP, LOSE, REINIT, Acquisition, LossPolicy, TrackCheck, Verification
+from flycamd.daemon.settings import DaemonConfig
+
+
+def _reinit(**changes):  # noqa: ANN003, ANN202
+    cfg = DaemonConfig()
+    for key, value in changes.items():
+        cfg = replace_path(cfg, f"reinit.{key}", value)
+    return cfg.reinit
+
+
+def test_track_check_names_the_cause_of_a_failed_update() -> None:
+    check = TrackCheck(score_threshold=0.3, min_box_px=4)
+    box = Box(10, 10, 20, 40)
+    assert check.cause(TrackResult(box, True, 0.9), 100, 100) is None
+    assert check.cause(TrackResult(None, False), 100, 100) == "tracker"
+    assert check.cause(TrackResult(box, True, 0.2), 100, 100) == "score"
+    assert check.cause(TrackResult(Box(10, 10, 3, 40), True, 0.9), 100, 100) == "size"
+    assert check.cause(TrackResult(Box(200, 10, 20, 40), True, 0.9), 100, 100) == "outside"
+    assert TrackCheck(None, 4).cause(TrackResult(box, True, 0.01), 100, 100) is None
+
+
+def test_loss_policy_drops_the_tracker_after_failure_frames_in_a_row() -> None:
+    loss = LossPolicy(3)
+    assert [loss.on_failure(), loss.on_failure()] == [False, False]
+    loss.reset()
+    assert [loss.on_failure(), loss.on_failure(), loss.on_failure()] == [False, False, True]
+
+
+def test_acquisition_asks_for_the_whole_frame_every_nth_request_and_paces_empty_answers() -> None:
+    acq = Acquisition(search_interval_s=0.05, full_frame_every=3)
+    acq.reset(now=10.0)
+    assert [acq.full_frame(True) for _ in range(6)] == [False, False, True, False, False, True]
+    assert acq.full_frame(False)  # no last box: always the whole frame
+    assert acq.lost_for(12.5) == pytest.approx(2.5)
+    acq.nothing_found(11.0)
+    assert not acq.due(11.04) and acq.due(11.05)
+
+
+def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalikes() -> None:
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2, verify_failures=2, disagree_conf=0.5))
+    track = Box(100, 100, 20, 50)
+    v.seen = True
+    for _ in range(5):  # a confident tracker survives any number of misses
+        assert v.judge(None, 0.0, track, 0.9).action == KEEP
+    far = Box(300, 100, 20, 50)
+    assert v.judge(far, 0.9, track, 0.9).event == "verify:lookalike"
+    assert v.judge(far, 0.9, track, 0.2, track_distance=0.1, target_distance=0.6).event == "verify:lookalike"
+    drifted = Box(110, 100, 20, 50)  # IoU 10x50 / 30x50 = 0.33 >= verify_iou 0.3
+    assert v.judge(drifted, 0.9, track, 0.2).event == "verify:agree"
+    beside = Box(114, 100, 20, 50)  # IoU 6/34 = 0.18: the tracker drifted off the detection
+    assert v.judge(beside, 0.3, track, 0.2).event == "verify:lookalike"  # not confident enough
+    assert v.judge(beside, 0.9, track, 0.2).action == KEEP
+    assert v.judge(beside, 0.9, track, 0.2).action == REINIT
+
+
+def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector_has_seen() -> None:
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2))
+    track = Box(100, 100, 20, 50)
+    for _ in range(4):  # never confirmed by the detector (too small for it): misses mean nothing
+        assert v.judge(None, 0.0, track, 0.1).action == KEEP
+    assert v.judge(track, 0.9, track, 0.1).event == "verify:agree" and v.seen
+    assert v.judge(None, 0.0, track, 0.1, track_distance=0.1).action == KEEP  # still looks like it
+    assert v.judge(None, 0.0, track, 0.1).action == KEEP
+    assert v.judge(None, 0.0, track, 0.1).action == LOSE
+    assert v.judge(None, 0.0, None, 0.1).event == "verify:stale"
+
+
+def _patch(colour: tuple[int, int, int]) -> np.ndarray:
+    frame = np.zeros((100, 200, 3), np.uint8)
+    frame[:, :100] = colour
+    frame[:, 100:] = (255 - colour[0], 128, 30)
+    return frame
+
+
+def test_appearance_keeps_several_views_and_measures_to_the_nearest() -> None:
+    model = AppearanceModel(max_distance=0.45)
+    red, blue = _patch((0, 0, 255)), _patch((255, 0, 0))
+    left = Box(10, 10, 60, 60)
+    model.learn(red, left)
+    assert len(model.views) == 1 and model.distance(red, left) == pytest.approx(0.0, abs=1e-6)
+    assert model.distance(blue, left) > 0.9
+    model.learn(blue, left)  # another side of the athlete: a second view
+    assert len(model.views) == 2 and model.distance(blue, left) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_shape_and_crop_helpers() -> None:
+    assert similar_shape(Box(0, 0, 20, 50), Box(0, 0, 22, 50))
+    assert not similar_shape(Box(0, 0, 33, 32), Box(0, 0, 32, 105))  # a whole person is not a face
+    assert crop_around(Box(5, 5, 10, 10), 1280, 720, 416) == (0, 0, 416, 416)
+    assert crop_around(Box(1270, 700, 10, 10), 1280, 720, 416) == (864, 304, 1280, 720)
+    assert crop_around(Box(600, 300, 10, 10), 320, 240, 416) == (0, 0, 320, 240)
+
+
+def test_pick_target_verify_takes_the_best_continuation_and_acquire_needs_the_look() -> None:
+    frame = _patch((0, 0, 255))
+    track = Box(20, 20, 30, 60)
+    near, other = Detection(Box(22, 20, 30, 60), 0, 0.8), Detection(Box(120, 20, 30, 60), 0, 0.95)
+    model = AppearanceModel(max_distance=0.45)
+    got = pick_target([other, near], DetectionRequest(1, VERIFY, track), frame, (0,), model)
+    assert got is near and len(model.views) == 1  # an agreeing check teaches the template
+    # Acquisition: the other person is within the gate but looks different: not taken.
+    lost = DetectionRequest(2, ACQUIRE, track, lost_s=1.0)
+    assert pick_target([other], lost, frame, (0,), model) is None
+    assert pick_target([other, near], lost, frame, (0,), model) is near

@@ -1,0 +1,96 @@
+"""The pipeline and realtime protocols: simulated clock, drops, determinism, on real clips and trackers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchmark.datasets import open_clip
+from benchmark.pipeline import Arrivals, Costs, Pipeline, Realtime, daemon_config, parse_costs
+from flycamd import trackers
+from flycamd.errors import FlycamError
+
+
+@pytest.fixture(scope="module")
+def pedestrian(data_dir):  # noqa: ANN001, ANN201
+    """The first 60 frames of TLD pedestrian2 (320x240, 25 fps) with its ground truth."""
+    clip = open_clip(data_dir / "seedfmt" / "Pedestrian2.mp4")
+    frames = []
+    for frame in clip.frames():
+        frames.append(frame)
+        if len(frames) == 60:
+            break
+    return frames, list(clip.ground_truth[:60]), clip.fps
+
+
+def test_parse_costs_reads_items_and_names_bad_ones() -> None:
+    costs = parse_costs("tracker=25ms,detector=0.04s,scale=2")
+    assert costs.tracker("nano") == pytest.approx(0.05) and costs.detector("yolox") == pytest.approx(0.08)
+    assert parse_costs("table").tracker("nano") == Costs().tracker("nano")
+    assert parse_costs("measured").measured and parse_costs("scale=2").describe() == "scale=2"
+    for bad in ("tracker=fast", "speed=2", "scale=0"):
+        with pytest.raises(FlycamError, match="--cost"):
+            parse_costs(bad)
+
+
+def test_arrivals_give_the_newest_frame_at_a_time() -> None:
+    arrivals = Arrivals(10, 25.0)
+    assert [arrivals.newest(t) for t in (0.0, 0.039, 0.04, 0.1, 5.0)] == [1, 1, 2, 3, 10]
+    assert arrivals.at(3) == pytest.approx(0.08)
+
+
+def _processed(n: int, fps: float, cost: float) -> list[int]:
+    """Frames a tracker busy `cost` s per frame takes, worked out from the arrival times alone.
+
+    When free at t it takes the newest frame arrived by t (the last frame stays there once the clip ends).
+    """
+    out, t = [1], cost
+    while out[-1] < n:
+        nxt = min(n, max(out[-1] + 1, math.floor(t * fps + 1e-9) + 1))
+        t = max(t, (nxt - 1) / fps) + cost
+        out.append(nxt)
+    return out
+
+
+def test_a_slow_tracker_drops_frames_newest_first_and_its_last_box_stands(pedestrian) -> None:
+    frames, gt, fps = pedestrian
+    cfg = daemon_config(None, [("tracker.name", "nano"), ("reinit.verify_interval_s", 0)])
+    cost = 0.1  # 2.5 frame intervals at 25 fps
+    traj = Pipeline(config=cfg, costs=Costs(tracker_s=cost)).run(
+        lambda: trackers.create("nano"), frames, gt, fps=fps, tracker_name="nano")
+    taken = [i + 1 for i, e in enumerate(traj.events) if e != "dropped"]
+    assert taken == _processed(len(frames), fps, cost)
+    for i in range(2, len(frames)):  # (frame 1 is the selection frame, not scored)
+        if traj.events[i] == "dropped":  # the box published before it stands
+            assert traj.results[i].box == traj.results[i - 1].box
+    # The same bare tracker under the realtime protocol takes the same frames.
+    rt = Realtime(costs=Costs(tracker_s=cost)).run(lambda: trackers.create("nano"), frames, gt, fps=fps,
+                                                  tracker_name="nano")
+    stood = [i + 1 for i in range(1, len(frames)) if rt.results[i].seconds == 0.0]
+    assert sorted(set(range(2, len(frames) + 1)) - set(stood)) == _processed(len(frames), fps, cost)[1:]
+
+
+def test_the_pipeline_replays_identically_for_a_given_cost_table(pedestrian, models_dir) -> None:
+    frames, gt, fps = pedestrian
+    cfg = daemon_config(None, [("tracker.name", "nano"), ("detector.name", "yolox"),
+                               ("reinit.verify_interval_s", 0.2)])
+
+    def once():  # noqa: ANN202
+        traj = Pipeline(config=cfg, costs=parse_costs("tracker=8ms,detector=40ms")).run(
+            lambda: trackers.create("nano"), frames, gt, fps=fps, tracker_name="nano")
+        return [(r.box, r.ok) if r else None for r in traj.results], traj.states, traj.events
+
+    first, second = once(), once()
+    assert first == second
+    assert any(e.startswith("verify:") for e in first[2])  # the detector really took part
+    assert first[1][0] == "tracking" and first[2][0] == "init:select"
+
+
+def test_daemon_config_overrides_are_checked_like_the_daemon_s_own() -> None:
+    cfg = daemon_config(None, [("reinit.verify_interval_s", 0.5), ("tracker.name", "vit")])
+    assert cfg.reinit.verify_interval_s == 0.5 and cfg.tracker.name == "vit"
+    with pytest.raises(FlycamError, match="verify_interval_s"):
+        daemon_config(None, [("reinit.verify_interval_s", -1)])
+    with pytest.raises(FlycamError, match="no_such_key"):
+        daemon_config(None, [("reinit.no_such_key", 1)])
