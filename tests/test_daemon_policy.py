@@ -64,6 +64,10 @@ def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalik
     far = Box(300, 100, 20, 50)
     assert v.judge(far, 0.9, track, 0.9).event == "verify:lookalike"
     assert v.judge(far, 0.9, track, 0.2, track_distance=0.1, target_distance=0.6).event == "verify:lookalike"
+    assert v.judge(far, 0.9, track, 0.2).event == "verify:lookalike"  # no appearance evidence
+    # The track sits on background and the detection looks like the target: it moved there.
+    assert v.judge(far, 0.9, track, 0.2, track_distance=0.7, target_distance=0.1).event == "verify:disagree"
+    v.disagreements = 0
     drifted = Box(110, 100, 20, 50)  # IoU 10x50 / 30x50 = 0.33 >= verify_iou 0.3
     assert v.judge(drifted, 0.9, track, 0.2).event == "verify:agree"
     beside = Box(114, 100, 20, 50)  # IoU 6/34 = 0.18: the tracker drifted off the detection

@@ -45,11 +45,12 @@ def absent_frames(clip: Clip) -> list[int]:
     return [i + 1 for i, gt in enumerate(clip.ground_truth) if not gt.has_object]
 
 
-def test_resolve_inputs_finds_all_nine_clips_sorted_by_path(data_dir: Path) -> None:
+def test_resolve_inputs_finds_all_twelve_clips_sorted_by_path(data_dir: Path) -> None:
     found = resolve_inputs([data_dir])
     assert [clip.name for clip in found] == [
-        "Human3", "Pedestrian2", "Person12", "02_jumping", "03_pedestrian1", "04_pedestrian2", "06_car",
-        "person12_1", "wakeboard7",
+        "MountainBike6", "Human3", "Pedestrian2", "Person12", "02_jumping", "03_pedestrian1",
+        "04_pedestrian2",
+        "06_car", "group3_2_f523-782", "person12_1", "wakeboard3", "wakeboard7",
     ]
 
 

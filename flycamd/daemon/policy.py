@@ -176,12 +176,11 @@ class Verification:
             self.seen = True
             return Verdict(KEEP, "verify:agree")
         # A detection that does not even touch the track (and none that does: the answer is the best
-        # continuation) is a look-alike while the tracker is confident, or while the track looks more
-        # like the target than it does: never jump to a look-alike while the target is tracked.
-        lookalike = iou <= 0.0 and (
-            self.confident(score)
-            or (track_distance >= 0.0 and not 0.0 <= target_distance <= track_distance)
-        )
+        # continuation) is a look-alike unless the tracker is unsure and the detection looks more like
+        # the target than the track does: never jump to a look-alike while the target is tracked.
+        moved = (not self.confident(score) and track_distance >= 0.0
+                 and 0.0 <= target_distance < track_distance)
+        lookalike = iou <= 0.0 and not moved
         if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
             return Verdict(KEEP, "verify:lookalike")
