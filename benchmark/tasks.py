@@ -68,7 +68,8 @@ def run_task(task: RunTask) -> dict[str, Any]:
 
         assert frames is not None
         start = time.perf_counter()
-        trajectory = task.protocol.run(make_tracker, frames, gt, label=job.label)
+        trajectory = task.protocol.run(make_tracker, frames, gt, label=job.label, fps=job.clip.fps,
+                                       tracker_name=job.tracker)
         wall_s = time.perf_counter() - start
         record = {
             "key": job.key, "clip": job.clip.name, "res": job.width, "height": job.height,
