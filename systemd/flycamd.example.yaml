@@ -76,8 +76,8 @@ supervisor:
   startup_grace_s: 20.0
   # on SIGTERM, how long children get to exit before they are killed (>= 0.1; <= 60)
   stop_timeout_s: 1.5
-  # the systemd watchdog is fed only while a frame was tracked within this time (>= 0.1; <= 3600)
-  watchdog_stale_s: 2.0
+  # the control process (whose loop beats at the command rate) is killed and restarted after this long without progress, once its loop has started (>= 0.1; <= 60)
+  control_freeze_timeout_s: 1.0
 # metrics and health HTTP endpoints
 metrics:
   # serve /metrics, /healthz and /readyz
@@ -98,8 +98,8 @@ logging:
 control:
   # send control commands over MAVLink (starts the control process)
   enabled: false
-  # gimbal_rate: PID on rates; gimbal_angle: absolute angles from the attitude at capture time; vehicle_yaw: vehicle yaw rate, gimbal pitch rate (one of gimbal_rate, gimbal_angle, vehicle_yaw)
-  mode: gimbal_rate
+  # gimbal_angle: absolute angles from the attitude at capture time (a pose: a dead daemon leaves the gimbal still); gimbal_rate: PID on rates; vehicle_yaw: vehicle yaw rate, gimbal pitch rate (one of gimbal_rate, gimbal_angle, vehicle_yaw)
+  mode: gimbal_angle
   # camera model used to turn pixels into angles
   camera:
     # horizontal field of view at the capture resolution, degrees (>= 1.0; <= 179.0)
@@ -164,10 +164,16 @@ control:
   max_ff_deg_s: 45.0
   # gimbal_angle: attitude reports older than this at capture time are not used (falls back to the rate PID) (>= 0.01; <= 10.0)
   attitude_max_age_s: 0.5
-  # lowest commanded gimbal pitch (gimbal_angle), degrees (>= -180.0; <= 180.0)
+  # lowest commanded gimbal pitch, degrees (the mount's own limit from GIMBAL_MANAGER_INFORMATION applies too) (>= -180.0; <= 180.0)
   pitch_min_deg: -90.0
-  # highest commanded gimbal pitch (gimbal_angle), degrees (>= -180.0; <= 180.0)
+  # highest commanded gimbal pitch, degrees (and the mount's own limit) (>= -180.0; <= 180.0)
   pitch_max_deg: 30.0
+  # lowest commanded gimbal yaw, degrees (and the mount's own limit) (>= -360.0; <= 360.0)
+  yaw_min_deg: -180.0
+  # highest commanded gimbal yaw, degrees (and the mount's own limit) (>= -360.0; <= 360.0)
+  yaw_max_deg: 180.0
+  # rate modes: the supervisor's MAVLink relay sends zero rates when the control process sent no command for this long (dead or hung); must exceed 2 command periods (>= 0.02; <= 5.0)
+  deadman_s: 0.15
   # size (fraction of the frame) of the box made from a TRACK_POINT command with radius 0 (>= 0.001; <= 1.0)
   point_box_size: 0.1
   # stop commanding while someone else has primary gimbal control (until a new track command re-enables)

@@ -11,7 +11,7 @@ import signal
 import time
 from dataclasses import replace
 
-from flycamd.control.process import control_main
+from flycamd.control.process import control_standalone
 from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
 from flycamd.core import Box, TrackRecord, TrackState
 from flycamd.daemon.settings import DaemonConfig
@@ -23,12 +23,12 @@ CTX = mp.get_context("spawn")
 def _start(sim: FakeAutopilot):
     cfg = replace(
         DaemonConfig(),
-        control=ControlSettings(enabled=True, camera=CameraModelSettings(hfov_deg=60)),
+        control=ControlSettings(enabled=True, mode="gimbal_rate", camera=CameraModelSettings(hfov_deg=60)),
         mavlink=MavlinkSettings(connection=sim.address),
     )
     records, selections = CTX.Queue(32), CTX.Queue(8)
     stop_event, progress = CTX.Event(), CTX.Value("d", 0.0)
-    proc = CTX.Process(target=control_main, args=(cfg, records, selections, stop_event, progress))
+    proc = CTX.Process(target=control_standalone, args=(cfg, records, selections, stop_event, progress))
     proc.start()
     proc.keep = (records, selections, stop_event, progress)  # alive until the child has unpickled them
     return proc, records, stop_event, progress

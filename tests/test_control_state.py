@@ -18,6 +18,7 @@ W, H = 640, 480  # hfov 90 -> fx = fy = 320
 def cfg(**kw) -> ControlSettings:
     base = ControlSettings(
         enabled=True,
+        mode="gimbal_rate",
         camera=CameraModelSettings(hfov_deg=90.0),
         pid=PidSettings(kp=1.0, ki=0.0, kd=0.0, deadband_deg=0.0, ff_gain=0.0),
         max_rate_deg_s=720.0,
@@ -134,9 +135,9 @@ def test_gimbal_angle_mode_uses_attitude_at_capture_time():
     assert math.degrees(cmd.yaw_rad) == pytest.approx(70.0)
     assert math.degrees(cmd.pitch_rad) == pytest.approx(-11.0)
     assert math.isnan(cmd.pitch_rate_rad_s) and math.isnan(cmd.yaw_rate_rad_s)
-    # Without attitude reports near the capture time it falls back to rates.
+    # Without attitude reports (nor own poses) near the capture time it holds: zero rates, no motion.
     c2 = Controller(cfg(mode="gimbal_angle"))
-    assert c2.step(rec(1, 0.0, 640.0), 0.0).kind is CommandKind.RATES
+    assert c2.step(rec(1, 0.0, 640.0), 0.0).is_zero
 
 
 def test_vehicle_yaw_mode_splits_axes():

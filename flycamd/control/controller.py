@@ -10,12 +10,18 @@ Target-loss state machine::
     any state --good record--> tracking;  tracking/coasting/search --stale stream--> lost (zero rates)
     any state --pilot takeover--> backoff (send nothing) --enable()--> idle
     any state --disable() (ground-station stop)--> idle, and stays idle until enable()
+
+In `gimbal_angle` mode every command is a pose (or zero rates): tracking, coasting and search all
+command angles, so a controller that dies leaves the gimbal holding its last pose. Yaw is continuous:
+the equivalent angle nearest the previous command (or the attitude), clamped to the mount's limits,
+so a target path across +-180 deg never swings the gimbal through its travel.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from flycamd.control.geometry import Attitude, AttitudeHistory, CameraModel, wrap_pi
@@ -25,6 +31,8 @@ from flycamd.core import TrackRecord
 
 NAN = float("nan")
 IDLE_ZERO_S = 1.0  # zero rates keep being sent this long after entering idle, then nothing
+MAX_TRANSITIONS = 256  # transitions kept (the total is counted in `n_transitions`)
+LIMIT_MARGIN_RAD = math.radians(0.5)  # rate modes: no rate further into a limit closer than this
 
 
 class ControlState(enum.StrEnum):
@@ -84,6 +92,39 @@ class Command:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class MountLimits:
+    """The gimbal's travel, rad (vehicle frame; pitch up / yaw right positive)."""
+
+    pitch_min: float = -math.pi / 2
+    pitch_max: float = math.pi / 2
+    yaw_min: float = -math.pi
+    yaw_max: float = math.pi
+
+    def intersect(self, other: MountLimits) -> MountLimits:
+        """The limits that satisfy both (an empty range keeps ours)."""
+        pmin, pmax = max(self.pitch_min, other.pitch_min), min(self.pitch_max, other.pitch_max)
+        ymin, ymax = max(self.yaw_min, other.yaw_min), min(self.yaw_max, other.yaw_max)
+        if pmin >= pmax:
+            pmin, pmax = self.pitch_min, self.pitch_max
+        if ymin >= ymax:
+            ymin, ymax = self.yaw_min, self.yaw_max
+        return MountLimits(pmin, pmax, ymin, ymax)
+
+    def clamp_pitch(self, pitch: float) -> float:
+        """Pitch inside the limits."""
+        return min(self.pitch_max, max(self.pitch_min, pitch))
+
+    def clamp_yaw(self, yaw: float) -> float:
+        """Yaw inside the limits."""
+        return min(self.yaw_max, max(self.yaw_min, yaw))
+
+
+def continuous_yaw(desired: float, reference: float, limits: MountLimits) -> float:
+    """The equivalent of `desired` nearest `reference` (no jump across +-180), clamped to the limits."""
+    return limits.clamp_yaw(reference + wrap_pi(desired - reference))
+
+
 def is_good(record: TrackRecord) -> bool:
     """A record that measures the target: tracker ok with a box of positive area."""
     return record.ok and record.box is not None and record.box.area > 0
@@ -133,7 +174,27 @@ class Controller:
         self._error_prev: tuple[float, float] | None = None
         self._search_centre = 0.0
         self._stale = False
-        self.transitions: list[tuple[float, ControlState, ControlState, str]] = []
+        self.transitions: deque[tuple[float, ControlState, ControlState, str]] = deque(maxlen=MAX_TRANSITIONS)
+        self.n_transitions = 0  # every transition ever made (the deque keeps the newest)
+        self.config_limits = MountLimits(
+            math.radians(cfg.pitch_min_deg),
+            math.radians(cfg.pitch_max_deg),
+            math.radians(cfg.yaw_min_deg),
+            math.radians(cfg.yaw_max_deg),
+        )
+        self.limits = self.config_limits
+        self.commanded = AttitudeHistory(maxlen=64)  # our own angle commands (gimbal_angle without reports)
+        self._yaw_ref: float | None = None  # the last commanded yaw (continuous)
+        self._pose: tuple[float, float] | None = None  # (yaw, pitch) of the last angle command
+
+    def set_mount_limits(self, reported: MountLimits | None) -> None:
+        """The limits the gimbal reported (GIMBAL_MANAGER_INFORMATION), intersected with the config."""
+        self.limits = self.config_limits if reported is None else self.config_limits.intersect(reported)
+
+    def recent_transitions(self, since: int) -> list[tuple[float, ControlState, ControlState, str]]:
+        """Transitions made after the first `since` ones (at most the newest MAX_TRANSITIONS)."""
+        n_new = min(self.n_transitions - since, len(self.transitions))
+        return list(self.transitions)[len(self.transitions) - n_new :] if n_new > 0 else []
 
     @property
     def last_error(self) -> tuple[float, float] | None:
@@ -195,10 +256,14 @@ class Controller:
         if new is self.state:
             return
         self.transitions.append((now, self.state, new, reason))
+        self.n_transitions += 1
         self.state = new
         self._state_since = now
         if new is not ControlState.TRACKING:
             self._angle_cmd = None
+        if new in (ControlState.IDLE, ControlState.BACKOFF):
+            self._yaw_ref = None  # someone else may move the gimbal: re-read the attitude next time
+            self._pose = None
         if new in (ControlState.LOST, ControlState.IDLE, ControlState.BACKOFF):
             for pid in self.pids.values():
                 pid.reset()
@@ -208,7 +273,10 @@ class Controller:
                 self._last_world = None
         if new is ControlState.SEARCH:
             latest = self.gimbal.latest()
-            self._search_centre = latest.yaw_rad if latest else 0.0
+            if self._pose is not None:
+                self._search_centre = self._pose[0]
+            else:
+                self._search_centre = latest.yaw_rad if latest else 0.0
 
     def _is_stale(self, now: float) -> bool:
         if self._last_rx is None or now - self._last_rx > self.cfg.stale_after_s:
@@ -263,6 +331,8 @@ class Controller:
         self._rate_cmd = (yaw_out, pitch_out)
         self._last_good = record
         self._angle_cmd = None
+        if self.cfg.mode == "gimbal_angle" and pan is None:
+            pan = self.commanded.at(tc, self.cfg.attitude_max_age_s)  # our own poses stand in for reports
         if self.cfg.mode == "gimbal_angle" and pan is not None:
             db = math.radians(self.cfg.pid.deadband_deg)
             ex_d = 0.0 if abs(ex) < db else ex
@@ -321,8 +391,31 @@ class Controller:
             self.slews["pitch"].step(clamp(pitch_rate, limit), dt),
         )
 
+    def _into_limits(self, yaw_rate: float, pitch_rate: float) -> tuple[float, float]:
+        """Rate modes: no rate that drives the gimbal further into a limit it is at."""
+        at = self.gimbal.latest()
+        if at is None:
+            return yaw_rate, pitch_rate
+        lim, m = self.limits, LIMIT_MARGIN_RAD
+        if (pitch_rate > 0 and at.pitch_rad >= lim.pitch_max - m) or (
+            pitch_rate < 0 and at.pitch_rad <= lim.pitch_min + m
+        ):
+            pitch_rate = 0.0
+        full_circle = lim.yaw_max - lim.yaw_min >= 2 * math.pi - 1e-6
+        if (
+            self.cfg.mode == "gimbal_rate"
+            and not full_circle
+            and (
+                (yaw_rate > 0 and at.yaw_rad >= lim.yaw_max - m)
+                or (yaw_rate < 0 and at.yaw_rad <= lim.yaw_min + m)
+            )
+        ):
+            yaw_rate = 0.0
+        return yaw_rate, pitch_rate
+
     def _rate_command(self, yaw_rate: float, pitch_rate: float, dt: float) -> Command:
         yaw_rate, pitch_rate = self._rates(yaw_rate, pitch_rate, dt)
+        yaw_rate, pitch_rate = self._into_limits(yaw_rate, pitch_rate)
         if self.cfg.mode == "vehicle_yaw":
             return Command(
                 CommandKind.RATES,
@@ -351,15 +444,9 @@ class Controller:
             return Command.zero(state, vehicle)
         if state is ControlState.LOST:
             return Command.zero(state, vehicle)
+        if cfg.mode == "gimbal_angle":
+            return self._pose_command(now, dt)
         if state is ControlState.TRACKING:
-            if self._angle_cmd is not None:
-                lead = min(max(0.0, now - self._lead_from), cfg.stale_after_s)
-                yaw = self._angle_cmd[0] + cfg.pid.ff_gain * self._velocity[0] * lead
-                pitch = self._angle_cmd[1] + cfg.pid.ff_gain * self._velocity[1] * lead
-                pitch = max(math.radians(cfg.pitch_min_deg), min(math.radians(cfg.pitch_max_deg), pitch))
-                return Command(
-                    CommandKind.ANGLES, state, pitch_rad=pitch, yaw_rad=wrap_pi(yaw), error_rad=self._error
-                )
             return self._rate_command(*self._rate_cmd, dt)
         if state is ControlState.COASTING:
             decay = math.exp(-(now - self._state_since) / cfg.coast_decay_s)
@@ -370,3 +457,42 @@ class Controller:
         t = now - self._state_since
         yaw_rate = math.radians(s.amplitude_deg) * omega * math.cos(omega * t)
         return self._rate_command(yaw_rate, 0.0, dt)
+
+    def _angles(self, yaw: float, pitch: float, now: float) -> Command:
+        """An angle command: continuous yaw within the limits, pitch clamped; remembered as our pose."""
+        ref = self._yaw_ref
+        if ref is None:
+            latest = self.gimbal.latest()
+            ref = latest.yaw_rad if latest is not None else 0.0
+        yaw = continuous_yaw(yaw, ref, self.limits)
+        pitch = self.limits.clamp_pitch(pitch)
+        self._yaw_ref = yaw
+        self._pose = (yaw, pitch)
+        self.commanded.add(Attitude(now, pitch, yaw))
+        return Command(CommandKind.ANGLES, self.state, pitch_rad=pitch, yaw_rad=yaw, error_rad=self._error)
+
+    def _pose_command(self, now: float, dt: float) -> Command:
+        """gimbal_angle: a pose in every state that moves the gimbal (never a rate: safe if we die)."""
+        cfg, state = self.cfg, self.state
+        if state is ControlState.TRACKING:
+            if self._angle_cmd is None:  # no attitude (nor own pose) near the capture time yet
+                return Command.zero(state)
+            lead = min(max(0.0, now - self._lead_from), cfg.stale_after_s)
+            yaw = self._angle_cmd[0] + cfg.pid.ff_gain * self._velocity[0] * lead
+            pitch = self._angle_cmd[1] + cfg.pid.ff_gain * self._velocity[1] * lead
+            return self._angles(yaw, pitch, now)
+        if self._pose is None:
+            return Command.zero(state)
+        if state is ControlState.COASTING:
+            # Follow the predicted motion as a pose: the decaying velocity integrated since the loss.
+            gain = math.exp(-(now - self._state_since) / cfg.coast_decay_s)
+            yaw0, pitch0 = self._pose
+            return self._angles(
+                yaw0 + self._velocity[0] * gain * dt, pitch0 + self._velocity[1] * gain * dt, now
+            )
+        s = cfg.search  # SEARCH: the yaw pose sweeps +-amplitude around the direction at the start
+        omega = 2.0 * math.pi / s.period_s
+        yaw = self._search_centre + math.radians(s.amplitude_deg) * math.sin(
+            omega * (now - self._state_since)
+        )
+        return self._angles(yaw, self._pose[1], now)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -95,25 +96,36 @@ class Attitude:
 
 
 class AttitudeHistory:
-    """Recent attitude reports, interpolated at a past time (e.g. a frame's capture time)."""
+    """Recent attitude reports, interpolated at a past time (e.g. a frame's capture time).
+
+    Thread-safe: the MAVLink receive thread adds while the control thread reads (a lock guards the
+    deque; readers work on a snapshot, so an append can never mutate it under their iteration)."""
 
     def __init__(self, maxlen: int = 512) -> None:
         self._samples: deque[Attitude] = deque(maxlen=maxlen)
+        self._lock = threading.Lock()
 
     def add(self, sample: Attitude) -> None:
         """Append a report; out-of-order reports are dropped."""
-        if self._samples and sample.t <= self._samples[-1].t:
-            return
-        self._samples.append(sample)
+        with self._lock:
+            if self._samples and sample.t <= self._samples[-1].t:
+                return
+            self._samples.append(sample)
 
     def latest(self) -> Attitude | None:
         """The newest report, or None."""
-        return self._samples[-1] if self._samples else None
+        with self._lock:
+            return self._samples[-1] if self._samples else None
+
+    def snapshot(self) -> tuple[Attitude, ...]:
+        """The reports held now, oldest first (a private copy)."""
+        with self._lock:
+            return tuple(self._samples)
 
     def at(self, t: float, max_age_s: float) -> Attitude | None:
         """Attitude at time t: linear interpolation between reports, or the nearest report if it is within
         max_age_s of t (no extrapolation beyond that); None if no report is close enough."""
-        samples = self._samples
+        samples = self.snapshot()
         if not samples:
             return None
         times = [s.t for s in samples]

@@ -22,6 +22,11 @@ LINK_UP = telemetry.gauge("flycamd_mavlink_link_up", "1 while the vehicle's HEAR
 HEARTBEAT_AGE = telemetry.gauge(
     "flycamd_mavlink_heartbeat_age_seconds", "seconds since the vehicle's last HEARTBEAT"
 )
+RELAY_ZEROS = telemetry.counter(
+    "flycamd_mavlink_relay_zero_total",
+    "zero-rate stops sent by the supervisor's relay because the control process stopped commanding",
+    ("stream",),
+)
 RECONNECTS = telemetry.counter("flycamd_mavlink_reconnects_total", "MAVLink connection reopenings")
 CONTROL_STATE = telemetry.gauge(
     "flycamd_control_state", "control state machine: 1 for the current state, 0 for the others", ("state",)

@@ -1,12 +1,18 @@
 """The control process: the fixed-rate command loop around `Controller` and `Link`.
 
-Entry point for the supervisor: `control_main(cfg, records, selections, stop_event, progress)`.
-Every exit path sends zero rates first (then releases gimbal control): a stop request (`stop_event`,
-SIGTERM, config reload), the end of the pipeline, and any exception in the loop. What cannot be covered
-here is SIGKILL (or a power loss) of this process: with ArduPilot, rate targets never time out, so a
-rate commanded just before such a kill keeps the gimbal turning until something else sends 0. The
-stale-stream rule keeps that window small in normal operation (rates are zeroed as soon as track
-records stop), and the supervisor restarts the process, whose first commands are zero / fresh.
+Entry point for the supervisor: `control_main(ctx, cfg, ring_spec, selections, connection)`: the
+newest track record is read straight from the ring (flycamd.daemon.records), commands go to the
+supervisor's MAVLink relay (flycamd.mavlink.relay), which owns the real link.
+
+Fail-safe rules implemented here:
+- the first command a (re)started loop sends is zero rates, before anything else;
+- when the vehicle link comes (back) up, zero rates go out unless the loop is tracking;
+- every exit path sends zero rates first (then releases gimbal control): a stop request, SIGTERM, a
+  config reload, the end of the pipeline, and any exception in the loop;
+- the loop beats `progress` at the command rate, so the supervisor's short control freeze timeout
+  catches a hung loop.
+What this process cannot cover (SIGKILL, a hang) the relay covers: it sends zero rates when the loop's
+command stream stops while the last command was a motion (see flycamd.mavlink.relay).
 """
 
 from __future__ import annotations
@@ -66,7 +72,8 @@ class ControlLoop:
         self.controller = Controller(control, gimbal=self.link.gimbal, vehicle=self.link.vehicle)
         self.last_command: Command | None = None
         self._last_record: TrackRecord | None = None
-        self._reported = 0  # controller transitions already announced
+        self._reported = 0  # controller transitions already announced (of Controller.n_transitions)
+        self._limits_seen: object = None  # the mount limits last given to the controller
         self._commanded_from: int | None = None  # frame_index of the newest record behind a command
 
     # --- called from the link's receiver thread -------------------------------------------------------
@@ -89,7 +96,9 @@ class ControlLoop:
         hb_period = 1.0 / self.link.settings.heartbeat_rate_hz
         status_rate = self.link.settings.tracking_status_rate_hz
         self.link.want_control = True
+        self.link.on_link_up = self._on_link_up
         self.link.start()
+        self._send(self._zero())  # a (re)started controller: zero rates before anything else
         self.link.send_heartbeat()
         next_tick = next_hb = next_status = last_configure = time.monotonic()
         next_hb += hb_period
@@ -125,6 +134,17 @@ class ControlLoop:
             self.shutdown()
         return 0
 
+    def _zero(self) -> Command:
+        return Command.zero(self.controller.state, self.cfg.mode == "vehicle_yaw")
+
+    def _on_link_up(self) -> None:
+        """Link (re-)established (called from the receiver thread): zero rates unless tracking."""
+        if self.controller.state in (ControlState.TRACKING, ControlState.BACKOFF):
+            return
+        self.link.send_gimbal_rates(0.0, 0.0)
+        if self.cfg.mode == "vehicle_yaw":
+            self.link.send_vehicle_yaw_rate(0.0)
+
     def _sleep_until(self, t: float) -> None:
         while not self._stopping():
             remaining = t - time.monotonic()
@@ -159,15 +179,21 @@ class ControlLoop:
                 self.link.configure(take=True)
 
     def _tick(self, now: float) -> None:
+        limits = self.link.mount_limits
+        if limits is not self._limits_seen:
+            self._limits_seen = limits
+            self.controller.set_mount_limits(limits)
+            if limits is not None:
+                logger.info("mount limits from the gimbal manager: %s", limits)
         self._drain_events(now)
         self._drain_records(now)
         if self.link.taken_by_other() and self.controller.state is not ControlState.BACKOFF:
             self.controller.set_takeover(True, now)
             if self.controller.state is ControlState.BACKOFF:
                 self.link.want_control = False  # do not grab control back when the link flaps
-        n_before = len(self.controller.transitions)
+        n_before = self.controller.n_transitions
         cmd = self.controller.step(None, now)
-        if any(t[3] == "track stream stale" for t in self.controller.transitions[n_before:]):
+        if any(t[3] == "track stream stale" for t in self.controller.recent_transitions(n_before)):
             metrics.STALE_STREAM.inc()
         self._send(cmd)
         self._announce()
@@ -197,10 +223,9 @@ class ControlLoop:
             metrics.COMMANDED_RATE.labels(axis="vehicle_yaw").set(cmd.vehicle_yaw_rate_rad_s)
 
     def _announce(self) -> None:
-        transitions = self.controller.transitions
-        while self._reported < len(transitions):
-            _, old, new, reason = transitions[self._reported]
-            self._reported += 1
+        new_ones = self.controller.recent_transitions(self._reported)
+        self._reported = self.controller.n_transitions
+        for _, old, new, reason in new_ones:
             for state in ControlState:
                 metrics.CONTROL_STATE.labels(state=state.value).set(1.0 if state is new else 0.0)
             metrics.STATE_CHANGES.labels(state=new.value).inc()
@@ -227,7 +252,7 @@ class ControlLoop:
         """Zero rates (unless someone else has control), release control, close the link."""
         try:
             if self.controller.state is not ControlState.BACKOFF:
-                zero = Command.zero(self.controller.state, self.cfg.mode == "vehicle_yaw")
+                zero = self._zero()
                 for _ in range(EXIT_ZERO_REPEATS):
                     self._send(zero)
             self.link.configure(take=False)
@@ -250,8 +275,41 @@ def _install_sigterm(loop: ControlLoop) -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
-def control_main(cfg: Any, records: Any, selections: Any, stop_event: Any, progress: Any) -> int:
-    """Body of the control process (see the module docstring). `cfg` is the daemon's root config."""
+class _ContextStop:
+    """The child context's lock-free stop flag, shaped like an Event for the loop (no Event in a handler)."""
+
+    def __init__(self, ctx: Any) -> None:
+        self._ctx = ctx
+
+    def is_set(self) -> bool:
+        return bool(self._ctx.should_stop())
+
+    def wait(self, timeout_s: float) -> bool:
+        time.sleep(max(0.0, timeout_s))
+        return self.is_set()
+
+
+def control_main(ctx: Any, cfg: Any, ring_spec: Any, selections: Any, connection: str) -> int:
+    """Body of the control process under the supervisor (see the module docstring).
+
+    `cfg` is the daemon's root config; `connection` the supervisor relay's local endpoint."""
+    from dataclasses import replace
+
+    from flycamd.daemon.records import RecordBoard
+    from flycamd.daemon.ring import FrameRing
+
+    ring = FrameRing.attach(ring_spec)
+    mav = replace(cfg.mavlink, connection=connection, tlog=cfg.mavlink.tlog)
+    loop = ControlLoop(cfg.control, mav, RecordBoard(ring), selections, _ContextStop(ctx), ctx.progress)
+    try:
+        return loop.run()
+    finally:
+        ring.close()
+
+
+def control_standalone(cfg: Any, records: Any, selections: Any, stop_event: Any, progress: Any) -> int:
+    """The control loop in a process of its own on `cfg.mavlink.connection` (tests, tools): records from
+    a queue, stop on `stop_event` or SIGTERM (the handler only sets a flag)."""
     loop = ControlLoop(cfg.control, cfg.mavlink, records, selections, stop_event, progress)
     _install_sigterm(loop)
     return loop.run()

@@ -73,9 +73,10 @@ class ControlSettings:
 
     enabled: bool = opt(False, "send control commands over MAVLink (starts the control process)")
     mode: str = opt(
-        "gimbal_rate",
-        "gimbal_rate: PID on rates; gimbal_angle: absolute angles from the "
-        "attitude at capture time; vehicle_yaw: vehicle yaw rate, gimbal pitch rate",
+        "gimbal_angle",
+        "gimbal_angle: absolute angles from the attitude at capture time (a pose: a dead daemon "
+        "leaves the gimbal still); gimbal_rate: PID on rates; vehicle_yaw: vehicle yaw rate, gimbal "
+        "pitch rate",
         choices=MODES,
     )
     camera: CameraModelSettings = section(CameraModelSettings, "camera model used to turn pixels into angles")
@@ -115,10 +116,27 @@ class ControlSettings:
         max=10.0,
     )
     pitch_min_deg: float = opt(
-        -90.0, "lowest commanded gimbal pitch (gimbal_angle), degrees", min=-180.0, max=180.0
+        -90.0,
+        "lowest commanded gimbal pitch, degrees (the mount's own limit from GIMBAL_MANAGER_INFORMATION "
+        "applies too)",
+        min=-180.0,
+        max=180.0,
     )
     pitch_max_deg: float = opt(
-        30.0, "highest commanded gimbal pitch (gimbal_angle), degrees", min=-180.0, max=180.0
+        30.0, "highest commanded gimbal pitch, degrees (and the mount's own limit)", min=-180.0, max=180.0
+    )
+    yaw_min_deg: float = opt(
+        -180.0, "lowest commanded gimbal yaw, degrees (and the mount's own limit)", min=-360.0, max=360.0
+    )
+    yaw_max_deg: float = opt(
+        180.0, "highest commanded gimbal yaw, degrees (and the mount's own limit)", min=-360.0, max=360.0
+    )
+    deadman_s: float = opt(
+        0.15,
+        "rate modes: the supervisor's MAVLink relay sends zero rates when the control process sent no "
+        "command for this long (dead or hung); must exceed 2 command periods",
+        min=0.02,
+        max=5.0,
     )
     point_box_size: float = opt(
         0.1,
@@ -136,6 +154,13 @@ class ControlSettings:
         """Cross-field rules."""
         if self.pitch_min_deg >= self.pitch_max_deg:
             raise ValueError("pitch_min_deg must be < pitch_max_deg")
+        if self.yaw_min_deg >= self.yaw_max_deg:
+            raise ValueError("yaw_min_deg must be < yaw_max_deg")
+        if self.deadman_s < 2.0 / self.command_rate_hz:
+            raise ValueError(
+                f"deadman_s {self.deadman_s:g} must be >= 2 command periods "
+                f"({2.0 / self.command_rate_hz:g} s)"
+            )
         cam = self.camera
         if (cam.cx is not None or cam.cy is not None or cam.fy is not None) and cam.fx is None:
             raise ValueError("camera.fy/cx/cy need camera.fx")

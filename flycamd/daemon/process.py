@@ -1,7 +1,7 @@
 """One base for every child process: name, signals, logging, faulthandler, telemetry, progress, stop.
 
 The supervisor starts each child with `spawn_child(...)`; the child runs `child_entry`, which sets the
-process name (visible in ps / /proc/PID/comm as `flycamd-NAME`), asks the kernel to SIGTERM it if the
+process name (visible in ps / /proc/PID/comm as `flycamd-NAME`), asks the kernel to SIGKILL it if the
 supervisor dies, routes its metrics to the supervisor, and calls the target function.
 
 Shared state a child touches is lock-free (`RawValue`s, the ring, mailboxes) or private to one child
@@ -10,7 +10,6 @@ generation (its queues), so a child killed at any instant cannot block the other
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import faulthandler
 import importlib
@@ -54,7 +53,8 @@ def _set_process_name(name: str) -> None:
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(_PR_SET_NAME, ctypes.c_char_p(name[:15].encode()), 0, 0, 0)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        # SIGKILL, not SIGTERM: a child must never outlive the supervisor, even a hung one.
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     except OSError:  # not glibc Linux: names are cosmetic, parent-death is also caught by should_stop()
         pass
 
@@ -79,11 +79,7 @@ def child_entry(
     ctx = ChildContext(name, stop_flag, progress, parent_pid)
 
     def on_term(signum: int, frame: Any) -> None:
-        ctx._terminated = True
-        stop_event = args[3] if not with_context and len(args) > 3 else None
-        if stop_event is not None:  # the control process: let its own loop see the stop
-            with contextlib.suppress(Exception):  # best effort from a signal handler
-                stop_event.set()
+        ctx._terminated = True  # only a flag: no lock may be taken in a signal handler
 
     signal.signal(signal.SIGTERM, on_term)
     if os.getppid() != parent_pid:
@@ -91,7 +87,7 @@ def child_entry(
     from flycamd.daemon import telemetry
 
     telemetry.install_child_sink(telemetry_q)
-    ctx.beat()
+    # No beat here: the first beat comes from the child's own loop, which ends its start-up grace.
     module_name, _, func_name = target.partition(":")
     func = getattr(importlib.import_module(module_name), func_name)
     code = 0

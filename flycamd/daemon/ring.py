@@ -62,7 +62,7 @@ class RingSpec:
 class FrameRing:
     """A ring of BGR frame slots in shared memory; `create` in the supervisor, `attach` in children."""
 
-    MAILBOX_CELLS = 64
+    MAILBOX_CELLS = 96  # six mailboxes of 16 cells
 
     def __init__(
         self,

@@ -189,8 +189,12 @@ class SupervisorSettings:
     stop_timeout_s: float = opt(
         1.5, "on SIGTERM, how long children get to exit before they are killed", min=0.1, max=60
     )
-    watchdog_stale_s: float = opt(
-        2.0, "the systemd watchdog is fed only while a frame was tracked within this time", min=0.1, max=3600
+    control_freeze_timeout_s: float = opt(
+        1.0,
+        "the control process (whose loop beats at the command rate) is killed and restarted after this "
+        "long without progress, once its loop has started",
+        min=0.1,
+        max=60,
     )
 
 

@@ -32,6 +32,7 @@ from flycamd.daemon.detector import (
     DetectionRequest,
 )
 from flycamd.daemon.process import ChildContext
+from flycamd.daemon.records import RecordBoard
 from flycamd.daemon.ring import (
     CONSUMED,
     LAST_TRACK_NS,
@@ -129,8 +130,10 @@ class TrackerLoop:
         index = self._next_index(timeout_s)
         if index is None:
             return None
-        got = self.ring.view(index)
-        if got is None:  # overwritten before we got to it (lossless mode with a lapped ring)
+        # A private copy, verified after the copy: a zero-copy view could be overwritten by the capture
+        # while the tracker (or a long catch-up) still works on it.
+        got = self.ring.read(index)
+        if got is None:  # overwritten before we got to it (a lapped ring)
             self.last_index = index
             return None
         frame, capture_ts = got
@@ -410,7 +413,10 @@ def tracker_main(
     """Track until the pipeline stops or the file source is used up."""
     ring = FrameRing.attach(ring_spec)
 
+    board = RecordBoard(ring)
+
     def emit(record: TrackRecord) -> None:
+        board.post(record)  # the control process reads the newest record from here directly
         try:
             records.put_nowait(record)
         except queue.Full:

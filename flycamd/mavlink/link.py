@@ -19,7 +19,14 @@ from collections.abc import Callable
 from typing import Any
 
 from flycamd.control import metrics
-from flycamd.control.geometry import Attitude, AttitudeHistory, quaternion_to_euler, wrap_pi
+from flycamd.control.controller import MountLimits
+from flycamd.control.geometry import (
+    Attitude,
+    AttitudeHistory,
+    euler_to_quaternion,
+    quaternion_to_euler,
+    wrap_pi,
+)
 from flycamd.control.settings import MavlinkSettings
 from flycamd.errors import ConfigError
 from flycamd.mavlink import connect, mavlink
@@ -34,6 +41,7 @@ NAN = float("nan")
 BODY_NED_YAW_RATE_MASK = 1479  # use vx, vy, vz (all 0) and yaw_rate; ignore position, accel, yaw
 RESULT_NAMES = {v.name: k for k, v in mavlink.enums["MAV_RESULT"].items()}
 _COMMAND_MSGS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
+INFO_RETRY_S = 1.0  # GIMBAL_MANAGER_INFORMATION is asked for again until it arrives
 
 
 def result_name(result: int) -> str:
@@ -108,6 +116,9 @@ class Link:
         self._thread: threading.Thread | None = None
         self._link_up = False
         self._link_up_event = threading.Event()
+        self.on_link_up: Callable[[], None] | None = None  # called (receiver thread) on every link up
+        self.mount_limits: MountLimits | None = None  # from GIMBAL_MANAGER_INFORMATION
+        self._info_asked = -math.inf
 
     # --- ids ------------------------------------------------------------------------------------------
     @property
@@ -230,8 +241,14 @@ class Link:
                 try:
                     self._handle(msg, now)
                 except Exception:  # one bad message must not kill the link
-                    logger.exception("error handling %s", msg.get_type())
-            self.update_link_state(now)
+                    logger.warning("error handling %s", msg.get_type(), exc_info=logger.isEnabledFor(10))
+            if (
+                self.update_link_state(now)
+                and self.mount_limits is None
+                and now - self._info_asked > INFO_RETRY_S
+            ):
+                self._info_asked = now
+                self.request_gimbal_information()
 
     def update_link_state(self, now: float) -> bool:
         """Recompute link up/down from the heartbeat age (also exports the gauges); True if up."""
@@ -253,6 +270,8 @@ class Link:
         return self._link_up
 
     def _on_link_up(self) -> None:
+        if self.on_link_up is not None:
+            self.on_link_up()
         self.request_message_intervals()
         if self.want_control:
             self.configure(take=True)
@@ -294,6 +313,8 @@ class Link:
             self._on_attitude(msg, now)
         elif kind == "ATTITUDE" and self._is_vehicle(msg):
             self.vehicle.add(Attitude(now - self.settings.attitude_latency_s, msg.pitch, msg.yaw))
+        elif kind == "GIMBAL_MANAGER_INFORMATION":
+            self._on_information(msg)
         elif kind == "GIMBAL_MANAGER_STATUS":
             self.primary_control = (msg.primary_control_sysid, msg.primary_control_compid)
             self._primary_t = now
@@ -321,6 +342,20 @@ class Link:
                 return
             yaw = wrap_pi(yaw - veh.yaw_rad)
         self.gimbal.add(Attitude(now - self.settings.attitude_latency_s, pitch, yaw))
+
+    def _on_information(self, msg: Any) -> None:
+        values = (msg.pitch_min, msg.pitch_max, msg.yaw_min, msg.yaw_max)
+        if not all(math.isfinite(v) for v in values) or msg.pitch_min >= msg.pitch_max:
+            return
+        limits = MountLimits(*values)
+        if msg.yaw_min >= msg.yaw_max:  # no yaw range reported: keep the full circle
+            limits = MountLimits(msg.pitch_min, msg.pitch_max)
+        if limits != self.mount_limits:
+            logger.info(
+                "gimbal limits: pitch %.1f..%.1f deg, yaw %.1f..%.1f deg",
+                *(math.degrees(v) for v in values),
+            )
+            self.mount_limits = limits
 
     def _on_command(self, msg: Any) -> None:
         if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
@@ -413,7 +448,20 @@ class Link:
         )
 
     def send_gimbal_rates(self, pitch_rate_rad_s: float, yaw_rate_rad_s: float) -> bool:
-        """GIMBAL_MANAGER_SET_PITCHYAW with both rates set and both angles NaN."""
+        """Both rates, both angles NaN: GIMBAL_MANAGER_SET_PITCHYAW (ArduPilot) or GIMBAL_MANAGER_SET_ATTITUDE
+        with a NaN quaternion (PX4, which ignores SET_PITCHYAW)."""
+        if self.profile.gimbal_message == "set_attitude":
+            return self._send(
+                "gimbal_manager_set_attitude",
+                self.target_system,
+                self.settings.target_component,
+                self.profile.set_pitchyaw_flags,
+                self.gimbal_device_id,
+                [NAN, NAN, NAN, NAN],
+                NAN,
+                float(pitch_rate_rad_s),
+                float(yaw_rate_rad_s),
+            )
         return self._send(
             "gimbal_manager_set_pitchyaw",
             self.target_system,
@@ -427,7 +475,20 @@ class Link:
         )
 
     def send_gimbal_angles(self, pitch_rad: float, yaw_rad: float) -> bool:
-        """GIMBAL_MANAGER_SET_PITCHYAW with both angles set and both rates NaN."""
+        """Both angles, both rates NaN: GIMBAL_MANAGER_SET_PITCHYAW (ArduPilot) or GIMBAL_MANAGER_SET_ATTITUDE
+        with the quaternion of (0, pitch, yaw) (PX4)."""
+        if self.profile.gimbal_message == "set_attitude":
+            return self._send(
+                "gimbal_manager_set_attitude",
+                self.target_system,
+                self.settings.target_component,
+                self.profile.set_pitchyaw_flags,
+                self.gimbal_device_id,
+                list(euler_to_quaternion(0.0, float(pitch_rad), float(yaw_rad))),
+                NAN,
+                NAN,
+                NAN,
+            )
         return self._send(
             "gimbal_manager_set_pitchyaw",
             self.target_system,
@@ -498,6 +559,14 @@ class Link:
             0.0,
             0.0,
             float(self.gimbal_device_id),
+        )
+
+    def request_gimbal_information(self) -> bool:
+        """MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION (the mount's limits)."""
+        return self.command_long(
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            float(mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION),
+            target_component=mavlink.MAV_COMP_ID_AUTOPILOT1,
         )
 
     def request_message_intervals(self) -> None:

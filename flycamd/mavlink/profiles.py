@@ -7,8 +7,13 @@ ArduPilot (measured on ArduCopter 4.7-dev SITL with a servo gimbal):
 - gimbal_device_id 1 addresses the first gimbal;
 - taking control with MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE is accepted but not required;
 - rate targets never time out: the gimbal turns until told 0.
-PX4:
-- a sender must first take primary control with MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, else it is denied;
+PX4 (measured on PX4 SITL main 2026-03, SIH quadrotor, gimbal manager with MNT_MODE_IN=4):
+- GIMBAL_MANAGER_SET_PITCHYAW is not handled at all (silently dropped): angles and rates go as
+  GIMBAL_MANAGER_SET_ATTITUDE (quaternion of (0, pitch, yaw), or a NaN quaternion with angular
+  velocity y = pitch rate, z = yaw rate, rad/s);
+- a sender must first take primary control with MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE (p1, p2 = its own
+  sysid / compid), else commands are denied / ignored;
+- rate targets time out by themselves (~2 s) and MNT_TAU (default 0.3 s) smooths rates heavily;
 - gimbal_device_id 0 addresses all gimbals (the default one).
 Both: guided/offboard mode (for vehicle yaw) is read from the HEARTBEAT's custom mode.
 """
@@ -40,7 +45,9 @@ class Profile:
     autopilot: int  # MAV_AUTOPILOT_* the profile expects in HEARTBEATs
     gimbal_device_id: int  # the first / default gimbal
     requires_configure: bool  # must take primary control before commanding
-    set_pitchyaw_flags: int  # flags of GIMBAL_MANAGER_SET_PITCHYAW (0: yaw follows the vehicle)
+    set_pitchyaw_flags: int  # flags of the gimbal message (0: yaw follows the vehicle)
+    gimbal_message: str = "set_pitchyaw"  # "set_pitchyaw" (GIMBAL_MANAGER_SET_PITCHYAW) or "set_attitude"
+    rate_timeout_s: float | None = None  # the autopilot stops a rate target by itself after this
 
     def is_guided(self, heartbeat: Any) -> bool:
         """True if the HEARTBEAT says the vehicle accepts external setpoints (GUIDED / OFFBOARD)."""
@@ -74,7 +81,13 @@ PROFILES = {
         set_pitchyaw_flags=0,
     ),
     "px4": Profile(
-        "px4", mavlink.MAV_AUTOPILOT_PX4, gimbal_device_id=0, requires_configure=True, set_pitchyaw_flags=0
+        "px4",
+        mavlink.MAV_AUTOPILOT_PX4,
+        gimbal_device_id=0,
+        requires_configure=True,
+        set_pitchyaw_flags=0,
+        gimbal_message="set_attitude",
+        rate_timeout_s=2.0,
     ),
 }
 
