@@ -176,3 +176,69 @@ def _rate(mon: Monitor, t0: float, t1: float) -> float:
     if len(got) < 2 or got[-1][0] - got[0][0] < 0.1:
         return 0.0
     return abs(got[-1][1] - got[0][1]) / (got[-1][0] - got[0][0])
+
+
+def _fly(mon: Monitor, timeout_s: float = 90.0) -> float:
+    """GUIDED, arm (as soon as the EKF allows), take off to 5 m; seconds it took."""
+    from flycamd.mavlink import mavlink
+
+    t0 = time.monotonic()
+    deadline = t0 + timeout_s
+    armed = False
+    while time.monotonic() < deadline and not armed:
+        mon.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+        if mon.position_ok:
+            mon.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        armed = mon.wait_for(
+            lambda: (
+                mon.heartbeat is not None
+                and bool(mon.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            ),
+            2.0,
+        )
+    assert armed, "the copter never armed (EKF position estimate?)"
+    mon.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5.0)
+    time.sleep(6.0)  # climb to 5 m
+    return time.monotonic() - t0
+
+
+def test_vehicle_yaw_in_guided_flight_turns_toward_the_target_and_stops_when_control_dies(sitl):
+    mon = sitl["monitor"]
+    mon.set_pose(0.0, 0.0)
+    figure("ardupilot vehicle_yaw: EKF wait + arm + take-off", _fly(mon), "s")
+    cfg = daemon_config(
+        sitl["tmp"], sitl["scene"], "vehicle_yaw", CONN, "ardupilot", supervisor={"restart_backoff_s": 4.0}
+    )
+    yaw0 = mon.vehicle_yaw()[-1][1]
+    daemon = start_daemon(sitl["tmp"], cfg)
+    try:
+        turned = mon.wait_for(lambda: (mon.vehicle_yaw()[-1][1] - yaw0 + 180.0) % 360.0 - 180.0 > 10.0, 30.0)
+        assert turned, f"the vehicle never turned right:\n{daemon.log()[-3000:]}"
+        pid = control_pid(daemon)
+        time.sleep(0.5)
+        t_kill = time.monotonic()
+        got = mon.vehicle_yaw(t_kill - 0.5, t_kill)
+        rate = ((got[-1][1] - got[0][1] + 180) % 360 - 180) / (got[-1][0] - got[0][0])
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(2.5)
+        after = mon.vehicle_yaw(t_kill, t_kill + 2.5)
+        unwrapped = [after[0][1]]
+        for _, y in after[1:]:
+            unwrapped.append(unwrapped[-1] + (y - unwrapped[-1] + 180.0) % 360.0 - 180.0)
+        i_peak = max(range(len(unwrapped)), key=lambda i: unwrapped[i])
+        late = [(t, y) for (t, _), y in zip(after, unwrapped, strict=True) if t >= t_kill + 1.0]
+        late_rate = abs(late[-1][1] - late[0][1]) / (late[-1][0] - late[0][0])
+        figure("ardupilot vehicle_yaw: yaw rate before the kill", rate, "deg/s")
+        figure(
+            "ardupilot vehicle_yaw SIGKILL control: turn stopped (yaw peak) after",
+            after[i_peak][0] - t_kill,
+            "s",
+        )
+        figure("ardupilot vehicle_yaw SIGKILL control: mean yaw rate 1.0-2.5 s after", late_rate, "deg/s")
+        assert rate > 5.0
+        # The copter decelerates (and settles back a few degrees) by itself; it must not keep turning.
+        assert after[i_peak][0] - t_kill < 1.0 and late_rate < 2.0, [round(y, 1) for y in unwrapped[::3]]
+        assert "zero vehicle yaw rate sent" in daemon.log()
+        _no_traceback(daemon)
+    finally:
+        stop_daemon(daemon, signal.SIGTERM)
