@@ -1,0 +1,160 @@
+"""The daemon against a real PX4 (PX4 SITL, SIH quadrotor, gimbal manager) with `mavlink.profile: px4`.
+
+One PX4 instance serves the module, in a network namespace of its own (MNT_TAU=0 so rates are applied
+as commanded; with the default 0.3 s PX4 applies about 1/16 of them). The daemon's relay takes the
+onboard link (udpin 14540); the monitor reads GIMBAL_DEVICE_ATTITUDE_STATUS on the GCS link (14550).
+PX4 ignores GIMBAL_MANAGER_SET_PITCHYAW: these tests fail if the profile sent it. vehicle_yaw is not
+covered on PX4 (it needs OFFBOARD flight). Run with `-s` for the measured figures.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import pytest
+from sitl_helpers import (
+    alive,
+    commands,
+    control_pid,
+    daemon_config,
+    figure,
+    settle_time,
+    start_daemon,
+    stop_daemon,
+    write_scene,
+)
+
+from flycamd.control.geometry import quaternion_to_euler
+from flycamd.sim.sitl import PX4_GCS, PX4_ONBOARD, Monitor, SitlUnavailable, netns, shared_dir, start_px4
+
+pytestmark = pytest.mark.skipif(
+    not (shared_dir() / "px4-sitl" / "bin" / "px4").is_file(), reason="PX4 SITL not in ../shared/px4-sitl"
+)
+
+
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("px4")
+    try:
+        ns = netns()
+        ns.__enter__()
+    except SitlUnavailable as exc:
+        pytest.skip(str(exc))
+    ap = start_px4(tmp / "px4", {"MNT_TAU": "0"})
+    try:
+        mon = Monitor(PX4_GCS, servo=False)
+        assert mon.wait_for(lambda: len(mon.gimbal()) > 5, 20.0), f"no gimbal attitude from PX4\n{ap.tail()}"
+        yield {"tmp": tmp, "monitor": mon, "scene": write_scene(tmp / "scene.mp4")}
+        mon.close()
+    finally:
+        ap.stop()
+        ns.__exit__(None, None, None)
+
+
+def _run(px4, mode: str, **sections):
+    mon = px4["monitor"]
+    mon.set_pose(0.0, 0.0, px4=True)
+    cfg = daemon_config(px4["tmp"], px4["scene"], mode, PX4_ONBOARD, "px4", **sections)
+    daemon = start_daemon(px4["tmp"], cfg)
+    t_start = time.monotonic()
+    moved = mon.wait_for(lambda: (mon.pan_now() or 0.0) > 4.0, 25.0)
+    assert moved, f"the gimbal never turned toward the target:\n{daemon.log()[-3000:]}"
+    return daemon, t_start
+
+
+def _no_traceback(daemon) -> None:
+    assert "Traceback" not in daemon.log(), daemon.log()[-4000:]
+
+
+@pytest.mark.parametrize("mode", ["gimbal_rate", "gimbal_angle"])
+def test_turns_toward_the_target_and_stops_on_sigterm(px4, mode):
+    mon = px4["monitor"]
+    daemon, t_start = _run(px4, mode)
+    try:
+        got = mon.gimbal(t_start)
+        assert got[-1][1] > 4.0  # yaw right: the target is right of centre
+        assert max(s[2] for s in got) > 0.5  # pitch up: the target is above the centre
+        time.sleep(0.5)
+        t_term = time.monotonic()
+        assert stop_daemon(daemon, signal.SIGTERM) == 0
+        time.sleep(1.0)
+        after = mon.motion(t_term + 0.1, t_term + 1.0)
+        figure(f"px4 {mode} SIGTERM: motion 0.1-1.0 s after", after, "deg")
+        figure(f"px4 {mode} SIGTERM: settled after", settle_time(mon.gimbal(t_term - 0.1), t_term), "s")
+        assert after < 0.5, f"the gimbal moved {after:.2f} deg after SIGTERM + 0.1 s"
+        _no_traceback(daemon)
+    finally:
+        stop_daemon(daemon, signal.SIGKILL)
+
+
+def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(px4):
+    mon = px4["monitor"]
+    daemon, _ = _run(px4, "gimbal_rate", supervisor={"restart_backoff_s": 4.0})
+    try:
+        pid = control_pid(daemon)
+        time.sleep(0.3)
+        t_kill = time.monotonic()
+        got = mon.gimbal(t_kill - 0.5, t_kill)
+        rate_before = (got[-1][1] - got[0][1]) / (got[-1][0] - got[0][0])
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(2.5)
+        after = mon.motion(t_kill + 0.3, t_kill + 2.5)
+        figure("px4 gimbal_rate SIGKILL control: rate before", rate_before, "deg/s")
+        figure(
+            "px4 gimbal_rate SIGKILL control: stopped after",
+            settle_time(mon.gimbal(t_kill - 0.1, t_kill + 2.5), t_kill),
+            "s",
+        )
+        figure("px4 gimbal_rate SIGKILL control: motion 0.3-2.5 s after", after, "deg")
+        assert rate_before > 5.0
+        assert after < 0.5, f"still turning {after:.2f} deg after the kill + 0.3 s"
+        _no_traceback(daemon)
+    finally:
+        stop_daemon(daemon, signal.SIGTERM)
+
+
+def test_angle_mode_sigkill_of_the_whole_daemon_leaves_the_gimbal_still(px4):
+    mon = px4["monitor"]
+    daemon, _ = _run(px4, "gimbal_angle")
+    try:
+        pids = {c["pid"] for c in daemon.health()["children"].values() if c["pid"]}
+        t_kill = time.monotonic()
+        os.kill(daemon.proc.pid, signal.SIGKILL)
+        daemon.proc.wait(5)
+        time.sleep(3.0)
+        after = mon.motion(t_kill + 0.3, t_kill + 3.0)
+        figure("px4 gimbal_angle SIGKILL daemon: motion 0.3-3.0 s after", after, "deg")
+        assert after < 0.5
+        assert alive(pids) == []
+    finally:
+        stop_daemon(daemon, signal.SIGKILL)
+
+
+def test_angle_mode_commands_stay_continuous_across_the_yaw_seam(px4):
+    mon = px4["monitor"]
+    mon.set_pose(0.0, 165.0, px4=True)
+    tlog = px4["tmp"] / "gimbal_angle.tlog"
+    tlog.unlink(missing_ok=True)
+    daemon = start_daemon(
+        px4["tmp"], daemon_config(px4["tmp"], px4["scene"], "gimbal_angle", PX4_ONBOARD, "px4")
+    )
+    t_start = time.monotonic()
+    try:
+        assert mon.wait_for(lambda: abs(mon.pan_now() or 0.0) > 178.0, 25.0), daemon.log()[-3000:]
+        time.sleep(3.0)
+        got = mon.gimbal(t_start)
+        assert min(abs(p) for _, p, _ in got) > 160.0, "the gimbal swung away from the seam"
+        assert stop_daemon(daemon) == 0
+        cmds = commands(tlog, ("GIMBAL_MANAGER_SET_ATTITUDE",))
+        yaws = [math.degrees(quaternion_to_euler(tuple(m.q))[2]) for _, m in cmds if math.isfinite(m.q[0])]
+        assert len(yaws) > 20
+        steps = [abs((b - a + 180.0) % 360.0 - 180.0) for a, b in zip(yaws, yaws[1:], strict=False)]
+        figure("px4 seam: largest step between yaw commands", max(steps), "deg")
+        assert max(steps) < 5.0
+        assert not commands(tlog, ("GIMBAL_MANAGER_SET_PITCHYAW",)), "PX4 ignores SET_PITCHYAW"
+        _no_traceback(daemon)
+    finally:
+        stop_daemon(daemon, signal.SIGKILL)
