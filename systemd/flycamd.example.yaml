@@ -62,6 +62,18 @@ reinit:
   failure_frames: 1
   # a tracked box narrower or lower than this many pixels counts as a failure (>= 0.0; <= 10000)
   min_box_px: 4.0
+  # a tracker score at or above this means the tracker is confident in its box: detector misses never end such a track, and a detection that does not even touch it is a look-alike (>= 0.0; <= 1.0)
+  confident_score: 0.5
+  # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost (>= 1; <= 1000)
+  absence_checks: 3
+  # only a detection at least this confident can disagree with (and re-initialise) a track (>= 0.0; <= 1.0)
+  disagree_conf: 0.5
+  # while searching with a last known box, every this many detection requests cover the whole frame; the others a crop around the box at native resolution (>= 1; <= 1000)
+  full_frame_every: 3
+  # detection crop side in multiples of the box's longer side (at least the network input; 0: always the whole frame) (>= 0.0; <= 100.0)
+  crop_scale: 6.0
+  # after a loss, the acquisition gate and crop grow by this fraction of their size per second (>= 0.0; <= 100.0)
+  gate_growth_per_s: 0.5
 # process supervision
 supervisor:
   # restarts allowed within restart_window_s before the daemon exits non-zero (>= 0; <= 1000)
