@@ -23,13 +23,9 @@ import numpy as np
 
 import flycamd
 from benchmark import metrics, report
-from benchmark.runner import (
-    BenchmarkConfig,
-    BenchmarkResult,
-    Job,
-    scale_ground_truth,
-    trajectory_from_rows,
-)
+from benchmark.plan import scale_ground_truth
+from benchmark.runner import BenchmarkConfig, BenchmarkResult, Job
+from benchmark.scoring import trajectory_from_rows
 from flycamd import fileio
 
 logger = logging.getLogger(__name__)

@@ -28,7 +28,8 @@ from flycamd.errors import FlycamError
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 2  # bump when the replay or the record format change trajectories (not for metrics)
+CACHE_VERSION = 3  # bump when the replay or the record format change trajectories (not for metrics);
+# 3: seeded trackers and TLD inclusive corners change trajectories
 NATIVE = 0  # the resolution value meaning "the clip's own width"
 
 
