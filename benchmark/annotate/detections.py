@@ -22,13 +22,13 @@ from typing import Any, TextIO
 import cv2
 import numpy as np
 
-from flycamd import fileio
-from flycamd.core import Box, Detection
+from flycamd import fileio, gt_formats
+from flycamd.core import Detection
 from flycamd.errors import DataError, FlycamError
 
 logger = logging.getLogger(__name__)
 
-HEADER = "clip,frame,class_id,conf,x1,y1,w,h"
+HEADER = ",".join(gt_formats.DETECTION_COLUMNS)
 PARTS_DIR = "detections.parts"
 
 
@@ -59,40 +59,19 @@ def detection_rows(clip_name: str, frame_index: int, detections: Iterable[Detect
 
 def read_detections(path: Path, width: int, height: int, n_frames: int,
                     class_names: list[str] | None = None) -> list[list[Detection]]:
-    """Per-frame detections (index 0 = frame 1) in pixels of a width x height frame from a detections CSV."""
+    """Per-frame detections (index 0 = frame 1) in pixels of a width x height frame from a detections CSV.
+
+    Parsed by the one detector-CSV reader (`flycamd.gt_formats.read_flycam_csv`), the benchmark's too.
+    """
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing file") from None
+    table = gt_formats.read_flycam_csv(path, width, height, n_frames)
+    if table.kind != "flycam-detections":
+        raise DataError(f"{path}: a FlyCam ground-truth CSV, not detections ({HEADER})")
     per_frame: list[list[Detection]] = [[] for _ in range(n_frames)]
-    for line_no, line in enumerate(lines, start=1):
-        if not line.strip() or (line_no == 1 and line.startswith("clip,")):
-            continue
-        per_frame_add(per_frame, line, f"{path}:{line_no}", width, height, class_names)
+    for row in table.rows:
+        name = class_names[row.class_id] if class_names and 0 <= row.class_id < len(class_names) else ""
+        per_frame[row.frame - 1].append(Detection(row.box, row.class_id, row.conf, name))
     return per_frame
-
-
-def per_frame_add(per_frame: list[list[Detection]], line: str, where: str, width: int, height: int,
-                  class_names: list[str] | None) -> None:
-    """Parse one detections CSV row and append it to its frame's list."""
-    parts = line.split(",")
-    if len(parts) != 8:
-        raise DataError(f"{where}: {len(parts)} fields, expected 8 ({HEADER})")
-    try:
-        frame = int(parts[1])
-        class_id = int(parts[2])
-        conf, rx, ry, rw, rh = (float(p) for p in parts[3:])
-    except ValueError:
-        raise DataError(f"{where}: expected {HEADER} with numbers, got {line!r}") from None
-    if not 1 <= frame <= len(per_frame):
-        raise DataError(f"{where}: frame {frame} outside 1..{len(per_frame)}")
-    try:
-        box = Box.from_relative(rx, ry, rw, rh, width, height)
-    except ValueError as exc:
-        raise DataError(f"{where}: {exc}") from None
-    name = class_names[class_id] if class_names and 0 <= class_id < len(class_names) else ""
-    per_frame[frame - 1].append(Detection(box, class_id, conf, name))
 
 
 def _resize(frame: np.ndarray, res_width: int | None) -> np.ndarray:
