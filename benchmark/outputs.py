@@ -14,6 +14,7 @@ import logging
 import math
 import platform
 import sys
+from collections import Counter
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -157,14 +158,13 @@ def _path_signature(record: dict[str, Any]) -> tuple:
 def summary_rows(result: BenchmarkResult, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Result rows for the summaries: res = the --res entry that produced the run, plus each run's
     long-term data (so summary rows aggregate LT-Pr/Re/F the VOT way) and whether its trajectory
-    differs from the other runs of the same clip, size, tracker and protocol."""
-    first: dict[tuple, tuple] = {}
-    differs: dict[tuple, bool] = {}
+    differs from its repeats (the most common trajectory of the same clip, size, tracker and protocol;
+    run 1's on a tie)."""
+    signatures: dict[tuple, list[tuple]] = {}
     for record, job in zip(result.records, result.jobs, strict=True):
         group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
-        sig = _path_signature(record)
-        if first.setdefault(group, sig) != sig:
-            differs[group] = True
+        signatures.setdefault(group, []).append(_path_signature(record))
+    reference = {g: Counter(sigs).most_common(1)[0][0] for g, sigs in signatures.items()}
     out = []
     for row, record, job in zip(rows, result.records, result.jobs, strict=True):
         group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
@@ -173,7 +173,7 @@ def summary_rows(result: BenchmarkResult, rows: Sequence[dict[str, Any]]) -> lis
             scale_ground_truth(job.clip.ground_truth, native, size))
         out.append({**row, "res": job.res_group or row["res"],
                     report.LONG_TERM_KEY: metrics.long_term_data(gt, hyp),
-                    report.DIFFERS_KEY: differs.get(group, False)})
+                    report.DIFFERS_KEY: _path_signature(record) != reference[group]})
     return out
 
 

@@ -35,6 +35,8 @@ VALID = {
               "2;;;;;detector;absent;gap\n3;0.2;0.2;0.3;0.3;tracker;occluded;jump|size\n",
     "detections": "clip,frame,class_id,conf,x1,y1,w,h\nclip,1,0,0.9,0.1,0.1,0.3,0.3\n"
                   "clip,2,0,0.5,0.2,0.1,0.3,0.3\nclip,2,1,0.8,0.2,0.1,0.3,0.3\n",
+    "got10k-labels": "0\n0\n1\n",
+    "lasot-flags": "0,0,1\n",
     "cvat": '<?xml version="1.0"?><annotations><version>1.1</version><meta><task><name>c</name><size>3</size>'
             '<original_size><width>32</width><height>24</height></original_size></task></meta>'
             '<track id="0" label="person"><box frame="0" xtl="1" ytl="2" xbr="11" ybr="10" outside="0" '
@@ -80,6 +82,9 @@ def layouts(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     (root / "csv").mkdir()
     _video(root / "csv" / "clip.avi")
     out["flycam"] = out["detections"] = (root / "csv" / "clip.avi", root / "csv" / "clip.csv")
+    # the per-frame label files, with their layout's valid ground truth beside them
+    out["got10k-labels"] = (out["got10k"][0], out["got10k"][0] / "absence.label")
+    out["lasot-flags"] = (out["lasot"][0], out["lasot"][0] / "full_occlusion.txt")
     return out
 
 
@@ -117,9 +122,13 @@ def _check(read: Callable[[], object], gt_file: Path) -> None:
             assert 1 <= int(line.group(1)) <= max(n_lines, 1), message
 
 
-@pytest.mark.parametrize("fmt", ["otb", "lasot", "got10k", "vot", "mot", "tld", "flycam", "detections"])
+@pytest.mark.parametrize("fmt", ["otb", "lasot", "got10k", "vot", "mot", "tld", "flycam", "detections",
+                                 "got10k-labels", "lasot-flags"])
 def test_clip_readers_parse_or_name_the_problem(layouts, fmt: str) -> None:
     clip_path, gt_file = layouts[fmt]
+    base = fmt.split("-")[0]
+    if base != fmt:
+        layouts[base][1].write_text(VALID[base])
     gt_file.write_text(VALID[fmt])
     clip = open_clip(clip_path)  # the seed itself is valid
     assert len(clip.ground_truth) == N
