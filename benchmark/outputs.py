@@ -138,11 +138,13 @@ def write_results(out_dir: Path, result: BenchmarkResult, meta: dict[str, Any]) 
     fileio.write_atomic(out_dir / "results.csv", csv_text(RESULT_COLUMNS, [[row[c] for c in RESULT_COLUMNS]
                                                                             for row in rows]))
     runs = []
-    for row, record, job in zip(rows, result.records, result.jobs, strict=True):
+    for row, record, job, differs in zip(rows, result.records, result.jobs, differs_from_repeats(result),
+                                         strict=True):
         extra = {"params": record["params"], "protocol_params": record["protocol_params"],
                  "height": record["height"], "init_frames": record["init_frames"],
                  "failures": record["failures"], "errors": record["errors"], "cache_key": record["key"],
-                 "res_group": job.res_group, "trajectory": f"trajectories/{job.stem}.csv"}
+                 "res_group": job.res_group, "trajectory": f"trajectories/{job.stem}.csv",
+                 "differs_from_repeats": differs}
         runs.append({**row, "extra": extra})
     doc = {"metadata": meta, "columns": list(RESULT_COLUMNS), "runs": runs}
     text = json.dumps(_json_safe(doc), indent=1, ensure_ascii=False) + "\n"
@@ -155,25 +157,32 @@ def _path_signature(record: dict[str, Any]) -> tuple:
     return tuple((tuple(r[1:5]), r[5], r[6]) for r in record["trajectory"])
 
 
+def differs_from_repeats(result: BenchmarkResult) -> list[bool]:
+    """Per run: True when its trajectory differs from its repeats (the most common trajectory of the
+    same clip, size, tracker, parameters and protocol; run 1's on a tie)."""
+    def group(job: Job) -> tuple:
+        return (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
+
+    signatures = [_path_signature(record) for record in result.records]
+    by_group: dict[tuple, list[tuple]] = {}
+    for sig, job in zip(signatures, result.jobs, strict=True):
+        by_group.setdefault(group(job), []).append(sig)
+    reference = {g: Counter(sigs).most_common(1)[0][0] for g, sigs in by_group.items()}
+    return [sig != reference[group(job)] for sig, job in zip(signatures, result.jobs, strict=True)]
+
+
 def summary_rows(result: BenchmarkResult, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Result rows for the summaries: res = the --res entry that produced the run, plus each run's
     long-term data (so summary rows aggregate LT-Pr/Re/F the VOT way) and whether its trajectory
-    differs from its repeats (the most common trajectory of the same clip, size, tracker and protocol;
-    run 1's on a tie)."""
-    signatures: dict[tuple, list[tuple]] = {}
-    for record, job in zip(result.records, result.jobs, strict=True):
-        group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
-        signatures.setdefault(group, []).append(_path_signature(record))
-    reference = {g: Counter(sigs).most_common(1)[0][0] for g, sigs in signatures.items()}
+    differs from its repeats (`differs_from_repeats`)."""
     out = []
-    for row, record, job in zip(rows, result.records, result.jobs, strict=True):
-        group = (job.clip.index, job.width, job.height, job.tracker, job.params, job.protocol)
+    for row, record, job, differs in zip(rows, result.records, result.jobs, differs_from_repeats(result),
+                                         strict=True):
         size, native = (job.width, job.height), (job.clip.width, job.clip.height)
         gt, hyp = trajectory_from_rows(record["trajectory"]).scored(
             scale_ground_truth(job.clip.ground_truth, native, size))
         out.append({**row, "res": job.res_group or row["res"],
-                    report.LONG_TERM_KEY: metrics.long_term_data(gt, hyp),
-                    report.DIFFERS_KEY: _path_signature(record) != reference[group]})
+                    report.LONG_TERM_KEY: metrics.long_term_data(gt, hyp), report.DIFFERS_KEY: differs})
     return out
 
 

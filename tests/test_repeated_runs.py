@@ -4,6 +4,7 @@ that differs from its repeats is flagged."""
 from __future__ import annotations
 
 import copy
+import json
 
 import pytest
 
@@ -19,21 +20,23 @@ def result(tmp_path_factory):
     config = BenchmarkConfig(trackers=["mil"], out_dir=tmp_path_factory.mktemp("runs"), runs=3, jobs=1)
     res = run_benchmark([clip], config)
     rows = outputs.write_results(config.out_dir, res, outputs.metadata(config, res, [clip]))
-    return res, rows
+    return res, rows, config.out_dir
 
 
 def test_seeded_repeats_are_identical_and_only_fps_spreads(result) -> None:
-    res, rows = result
+    res, rows, out_dir = result
     assert [r["run"] for r in rows] == [1, 2, 3]
     assert len({tuple(map(tuple, (row[1:7] for row in rec["trajectory"]))) for rec in res.records}) == 1
     summary = report.summary_by_tracker(outputs.summary_rows(res, rows))[0]
     assert summary["n_differ"] == 0 and outputs.differing_runs(outputs.summary_rows(res, rows)) == []
     assert summary["sota_std"] == 0.0 and summary["sota_min"] == summary["sota_max"] == rows[0]["sota"]
     assert summary["fps_max"] >= summary["fps_min"] > 0
+    doc = json.loads((out_dir / "results.json").read_text())
+    assert [r["extra"]["differs_from_repeats"] for r in doc["runs"]] == [False, False, False]
 
 
 def test_a_run_that_differs_is_flagged_and_spread(result) -> None:
-    res, rows = result
+    res, rows, _ = result
     changed = copy.deepcopy(res)
     traj = changed.records[2]["trajectory"]
     scored = next(i for i, r in enumerate(traj) if r[5] == 1)
@@ -47,3 +50,4 @@ def test_a_run_that_differs_is_flagged_and_spread(result) -> None:
     assert summary["n_differ"] == 1
     assert summary["sota_max"] - summary["sota_min"] == pytest.approx(0.3)
     assert outputs.differing_runs(summary_rows) == ["syn3@native mil"]
+    assert outputs.differs_from_repeats(changed) == [False, False, True]
