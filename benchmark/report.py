@@ -95,7 +95,11 @@ def _spread(rows: Sequence[Mapping[str, object]], members: Sequence[int]) -> dic
     for col in KEY_METRICS:
         per_run = np.array([nanmean(_number(rows[i], col, i + 1) for i in idx) for idx in by_run.values()])
         finite = per_run[~np.isnan(per_run)]
-        stats = (finite.std(), finite.min(), finite.max()) if finite.size else (math.nan,) * 3
+        if finite.size:  # equal values have std 0 exactly (the mean of three equal floats may not be them)
+            low, high = finite.min(), finite.max()
+            stats = (finite.std() if high > low else 0.0, low, high)
+        else:
+            stats = (math.nan,) * 3
         out.update({f"{col}_{name}": float(v) for name, v in zip(SPREAD_STATS, stats, strict=True)})
     return out
 

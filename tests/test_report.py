@@ -116,6 +116,10 @@ def test_repeated_runs_report_their_spread_and_the_differing_ones() -> None:
     md = format_markdown_table([got], report.CONSOLE_COLUMNS)
     assert "0.425 ±0.075" in md and md.splitlines()[0].endswith("| n_differ |")
     assert "sota_std" not in summary_by_tracker(rows[:2])[0]  # one run: no spread
+    # three equal values whose float mean is not exactly them: std 0, no "±" in the table
+    same = [row("c1", "native", "mil", run=r, p20=0.1) for r in (1, 2, 3)]  # numpy: std 1.4e-17
+    got = summary_by_tracker(same)[0]
+    assert got["p20_std"] == 0.0 and "±" not in format_markdown_table([got], report.CONSOLE_COLUMNS)
 
 
 def test_summary_long_term_is_the_vot_aggregate_when_runs_carry_their_data() -> None:
