@@ -88,12 +88,15 @@ def metric_grid_figure(rows: Sequence[Mapping[str, object]], path: str | Path = 
     x = np.arange(len(trackers))
     width = 0.8 / len(groups)
     for ax, metric in zip(axes, metrics, strict=False):
+        positive = False
         for j, group in enumerate(groups):
             heights = [value.get((t, group), {}).get(metric, math.nan) for t in trackers]
+            positive = positive or any(h > 0 for h in heights if isinstance(h, (int, float)))
             label = _group_label(group)
             ax.bar(x + (j - (len(groups) - 1) / 2) * width, heights, width, label=label, color=f"C{j}")
-        ax.set_title(DEFINITIONS[metric].header + (" (log)" if metric in LOG_METRICS else ""), fontsize=10)
-        if metric in LOG_METRICS:
+        log = metric in LOG_METRICS and positive  # (a log axis needs a positive value to show)
+        ax.set_title(DEFINITIONS[metric].header + (" (log)" if log else ""), fontsize=10)
+        if log:
             ax.set_yscale("log")
         ax.set_xticks(x, trackers, rotation=45, ha="right", fontsize=8)
         ax.tick_params(axis="y", labelsize=8)
