@@ -7,8 +7,9 @@ The reference functions below re-implement, line for line, the published code of
   PrecisionRecallCurve / FScoreCurve / PrecisionRecall aggregation: Pr and Re averaged over sequences at
   each threshold, F from the averages, its maximum),
 with nothing from benchmark.metrics. The trajectories are chosen where the conventions coincide (a
-hypothesis on every scored frame; OTB sequences without absent frames); docs/metrics.md lists where
-they differ (the initialisation frame, absent frames, frames without a box).
+hypothesis on every scored frame; OTB sequences without absent frames; whole-pixel boxes for VOT,
+which rasterises regions); docs/metrics.md lists where they differ (the initialisation frame, absent
+frames, frames without a box, rasterised overlap).
 """
 
 from __future__ import annotations
@@ -55,12 +56,26 @@ def _got10k_scores(boxes: np.ndarray, anno: np.ndarray) -> tuple[float, float]:
 # --- VOT toolkit (long-term) -----------------------------------------------------------------------
 
 
-def _vot_overlap(a: Box, b: Box) -> float:
-    """vot.region's rectangle overlap: intersection area / union area (boxes inside the image here)."""
-    iw = max(0.0, min(a.x + a.w, b.x + b.w) - max(a.x, b.x))
-    ih = max(0.0, min(a.y + a.h, b.y + b.h) - max(a.y, b.y))
-    inter = iw * ih
-    return inter / (a.w * a.h + b.w * b.h - inter)
+def _vot_overlap(a: Box, b: Box, bounds: tuple[int, int] = (W, H)) -> float:
+    """vot.region.raster's overlap of two rectangles: both rounded and rasterised to whole pixels
+    (x .. x + w - 1), bounded to the image, pixel intersection / pixel union (computed by counting)."""
+    def pixels(r: Box) -> tuple[int, int, int, int]:
+        x, y, w, h = (round(v) for v in (r.x, r.y, r.w, r.h))
+        return x, y, x + w - 1, y + h - 1
+
+    a1, b1 = pixels(a), pixels(b)
+    union = (min(a1[0], b1[0]), min(a1[1], b1[1]), max(a1[2], b1[2]), max(a1[3], b1[3]))
+    rb = (max(0, union[0]), max(0, union[1]), min(bounds[0] - 1, union[2]), min(bounds[1] - 1, union[3]))
+    if rb[0] >= rb[2] or rb[1] >= rb[3]:
+        return 0.0
+
+    def area(r: tuple[int, int, int, int]) -> int:
+        x0, y0, x1, y1 = max(r[0], rb[0]), max(r[1], rb[1]), min(r[2], rb[2]), min(r[3], rb[3])
+        return max(0, x1 - x0 + 1) * max(0, y1 - y0 + 1)
+
+    inter = area((max(a1[0], b1[0]), max(a1[1], b1[1]), min(a1[2], b1[2]), min(a1[3], b1[3])))
+    union_px = area(a1) + area(b1) - inter
+    return inter / union_px if union_px > 0 else 0.0
 
 
 def _vot_determine_thresholds(scores: list[float], resolution: int) -> list[float]:
@@ -107,16 +122,21 @@ def _vot_precision_recall(sequences: list[tuple[np.ndarray, np.ndarray, int]],
 # --- fixed trajectories ----------------------------------------------------------------------------
 
 
-def _sequence(seed: int, n: int, absent_every: int = 0, wrong_every: int = 0):
-    """Ground truth and a trajectory with a box on every frame (rounded so the values are fixed)."""
+def _sequence(seed: int, n: int, absent_every: int = 0, wrong_every: int = 0, decimals: int | None = 2):
+    """Ground truth and a trajectory with a box on every frame (rounded so the values are fixed; whole
+    pixels with decimals=None, where VOT's rasterised overlap equals the continuous IoU)."""
     rng = np.random.default_rng(seed)
+
+    def r(v: float) -> float:
+        return float(round(v)) if decimals is None else round(float(v), decimals)
+
     gt, hyp = [], []
     for i in range(n):
-        x, y = round(float(rng.uniform(20, W - 120)), 2), round(float(rng.uniform(20, H - 120)), 2)
-        w, h = round(float(rng.uniform(20, 90)), 2), round(float(rng.uniform(20, 90)), 2)
+        x, y = r(rng.uniform(20, W - 120)), r(rng.uniform(20, H - 120))
+        w, h = r(rng.uniform(20, 90)), r(rng.uniform(20, 90))
         absent = absent_every and i % absent_every == absent_every - 1
         gt.append(GroundTruthFrame.absent() if absent else GroundTruthFrame(Box(x, y, w, h)))
-        jx, jy, jw, jh = (round(float(v), 2) for v in rng.normal(0, 9, 4))
+        jx, jy, jw, jh = (r(v) for v in rng.normal(0, 9, 4))
         if wrong_every and i % wrong_every == 0:
             jx += 150.0
         box = Box(x + jx, y + jy, max(5.0, w + jw), max(5.0, h + jh))
@@ -151,7 +171,7 @@ def _vot_inputs(gt, hyp) -> tuple[np.ndarray, np.ndarray, int]:
 @pytest.mark.parametrize("seed", [21, 22])
 def test_long_term_of_one_run_equals_vot(seed: int) -> None:
     # 90 frames: fewer confidences than VOT's 98 quantile thresholds, so VOT tries every one, as we do.
-    gt, hyp = _sequence(seed, 90, absent_every=6, wrong_every=5)
+    gt, hyp = _sequence(seed, 90, absent_every=6, wrong_every=5, decimals=None)
     got = evaluate(gt, hyp, width=W, height=H)
     pr, re, f = _vot_precision_recall([_vot_inputs(gt, hyp)])
     assert 0.2 < f < 0.9
@@ -159,8 +179,9 @@ def test_long_term_of_one_run_equals_vot(seed: int) -> None:
 
 
 def test_long_term_summary_equals_vot_over_sequences() -> None:
-    sequences = [_sequence(31, 120, absent_every=5, wrong_every=4), _sequence(32, 80, wrong_every=9),
-                 _sequence(33, 200, absent_every=11, wrong_every=3)]
+    sequences = [_sequence(31, 120, absent_every=5, wrong_every=4, decimals=None),
+                 _sequence(32, 80, wrong_every=9, decimals=None),
+                 _sequence(33, 200, absent_every=11, wrong_every=3, decimals=None)]
     got = long_term_aggregate([long_term_data(gt, hyp) for gt, hyp in sequences])
     want = _vot_precision_recall([_vot_inputs(gt, hyp) for gt, hyp in sequences])
     assert 0.2 < want[2] < 0.9
@@ -168,6 +189,13 @@ def test_long_term_summary_equals_vot_over_sequences() -> None:
     # and it is not the mean of the per-run maxima (what the summaries reported before)
     mean_of_maxima = np.mean([evaluate(gt, hyp, width=W, height=H)["lt_f"] for gt, hyp in sequences])
     assert mean_of_maxima != pytest.approx(got[2], abs=1e-9)
+
+
+def test_vot_overlap_is_rasterised() -> None:
+    # whole pixels: the continuous IoU; fractional boxes are rounded first, so they differ
+    a, b = Box(10, 10, 20, 20), Box(15, 10, 20, 20)
+    assert _vot_overlap(a, b) == a.iou(b) == 0.6
+    assert _vot_overlap(Box(10.4, 10, 20, 20), b) != Box(10.4, 10, 20, 20).iou(b)
 
 
 def test_vot_thresholds_match_the_toolkit() -> None:
