@@ -93,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"sweep: {len(clips)} clip(s), {n_frames} frames, trackers {','.join(names)}: {n_jobs} jobs, "
           f"nothing cached; fastest of {args.repeat} sweeps of each, alternating")
     print(f"--jobs {args.workers}:                {pool.wall_s:7.2f} s")
-    print(f"LocalCluster {args.workers} workers: {dask.wall_s:7.2f} s  ratio {dask.wall_s / pool.wall_s:.3f} "
-          f"(+ {startup_s:.2f} s cluster start-up)")
+    print(f"LocalCluster {args.workers} workers: {dask.wall_s:7.2f} s ratio {dask.wall_s / pool.wall_s:.3f}; "
+          f"with its start-up ({startup_s:.2f} s) {dask.wall_s + startup_s:.2f} s, ratio "
+          f"{(dask.wall_s + startup_s) / pool.wall_s:.3f} (the pool's time includes starting its workers)")
     print(f"scheduling overhead per job: {(dask.wall_s - pool.wall_s) / n_jobs * 1000:+.1f} ms (cluster wall "
           f"time beyond the pool's, per job); empty-task round trip {round_trip_s * 1000:.2f} ms")
     print(f"identical trajectories: {'yes' if same else 'NO'}")

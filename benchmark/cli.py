@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import os
 import sys
@@ -265,11 +266,23 @@ def main(args: argparse.Namespace) -> int:
                              jobs=args.jobs, videos=args.videos, upscale=args.upscale,
                              keep_frames=args.keep_frames, force=args.force, scheduler=args.scheduler)
     progress = None if args.no_progress else ProgressBar(sys.stderr)
+    plotter: list[Any] = []
+
+    def start_plotter() -> None:
+        """There are runs to compute: let matplotlib load in a child process meanwhile."""
+        if importlib.util.find_spec("matplotlib") is not None:
+            from benchmark.plot_worker import PlotWorker
+
+            plotter.append(PlotWorker())
+
     try:
-        result = run_benchmark(clips, config, progress)
-    except KeyboardInterrupt:
-        print(f"interrupted; finished runs are cached in {config.cache_dir}: run the same command to resume",
-              file=sys.stderr)
+        result = run_benchmark(clips, config, progress, on_compute=start_plotter)
+    except BaseException as exc:
+        if plotter:
+            plotter[0].close()
+        if isinstance(exc, KeyboardInterrupt):
+            print(f"interrupted; finished runs are cached in {config.cache_dir}: run the same command to "
+                  "resume", file=sys.stderr)
         raise
     for job, reason in result.failures:
         print(f"error: run {job.label} failed (clip {job.clip.path}, tracker {job.tracker}): {reason}",
@@ -280,7 +293,8 @@ def main(args: argparse.Namespace) -> int:
     if not result.jobs:
         raise FlycamError(f"every run failed ({len(result.failures)}); see the errors above")
     reports_start = time.perf_counter()
-    written, table, differing = write_outputs(config, result, clips, report=args.report)
+    written, table, differing = write_outputs(config, result, clips, report=args.report,
+                                              plotter=plotter[0] if plotter else None)
     facts.save()
     reports_s = time.perf_counter() - reports_start
     if differing:
@@ -309,29 +323,36 @@ def main(args: argparse.Namespace) -> int:
     return 1 if result.failures else 0
 
 
-def write_outputs(config: Any, result: Any, clips: list[Any],
-                  report: bool = False) -> tuple[list[str], str, list[str]]:
+def write_outputs(config: Any, result: Any, clips: list[Any], report: bool = False,
+                  plotter: Any = None) -> tuple[list[str], str, list[str]]:
     """Every output file of a finished benchmark: (names written, for the final line; terminal table;
-    jobs whose repeated runs differ)."""
+    jobs whose repeated runs differ). The plots go first, so that a `plotter` draws them while the
+    other files are written."""
     from benchmark import outputs
 
-    meta = outputs.metadata(config, result, clips)
-    rows = outputs.write_results(config.out_dir, result, meta)
-    outputs.write_trajectories(config.out_dir, result)
     # Summaries group runs by the --res entry that produced them (the study's resolution groups);
     # results.csv keeps the evaluated width.
+    rows = [outputs.result_row(r) for r in result.records]
     grouped = outputs.summary_rows(result, rows)
-    table, pngs = outputs.write_reports(config.out_dir, grouped, result.records)
-    from benchmark.coverage_table import write_coverage_table
+    try:
+        table, pngs = outputs.write_reports(config.out_dir, grouped, result.records, plotter)
+        from benchmark.coverage_table import write_coverage_table
 
-    table = table.rstrip("\n") + "\n" + write_coverage_table(config.out_dir, rows, result.records)
+        table = table.rstrip("\n") + "\n" + write_coverage_table(config.out_dir, rows, result.records)
+        meta = outputs.metadata(config, result, clips)
+        outputs.write_results(config.out_dir, result, meta)
+        outputs.write_trajectories(config.out_dir, result)
+        if report:
+            from benchmark import html_report
+
+            html_report.write_report(config.out_dir, clips)
+    finally:
+        if plotter is not None:
+            plotter.wait()
     written = ["results.csv", "results.json", "summary_*.md/.csv", "summary_coverage.md", *pngs,
                "trajectories/"]
     if config.videos:
         written.append("videos/")
     if report:
-        from benchmark import html_report
-
-        html_report.write_report(config.out_dir, clips)
         written.insert(0, "report.html")
     return written, table, outputs.differing_runs(grouped)

@@ -7,6 +7,7 @@ and size). A complete frame file left by an interrupted benchmark is reused.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import logging
 import os
 import shutil
@@ -71,12 +72,18 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
             array = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, height, width, 3))
             outs.append((width, height, path, tmp, array))
         count = 0
-        for i, frame in enumerate(clip.frames()):
+        # Decode straight into the native-size file when there is one (readers that take `out`).
+        native = next((a for w, h, _, _, a in outs if (w, h) == (clip.width, clip.height)), None)
+        takes_out = native is not None and "out" in inspect.signature(clip.frames).parameters
+        for i, frame in enumerate(clip.frames(out=native) if takes_out else clip.frames()):
             if i >= n:
                 break
             count += 1
             for width, height, _, _, array in outs:
-                if (frame.shape[1], frame.shape[0]) == (width, height):
+                if array is native and takes_out:
+                    if not np.shares_memory(frame, array):
+                        array[i] = frame
+                elif (frame.shape[1], frame.shape[0]) == (width, height):
                     array[i] = frame
                 else:
                     shrink = width < frame.shape[1]
@@ -84,8 +91,10 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
                                interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
         if count != n:
             raise DataError(f"{clip.path}: decoded {count} frames, the ground truth has {n}")
+        # No flush (msync): the jobs read the pages from the page cache, and a frame file is deleted
+        # after its jobs, usually before the kernel would write it back; os.replace only after every
+        # frame is in, so an interrupted decode never leaves a complete-looking file.
         for _, _, path, tmp, array in outs:
-            array.flush()
             del array
             os.replace(tmp, path)
         outs = []

@@ -231,12 +231,13 @@ def _plots_digest(rows: Sequence[dict[str, Any]], curves: Any) -> str:
     return digest.hexdigest()
 
 
-def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]],
-                  records: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
+def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]], records: Sequence[dict[str, Any]],
+                  plotter: Any = None) -> tuple[str, list[str]]:
     """Summary tables (Markdown + CSV) and, if matplotlib is installed, the PNG plots.
 
     Returns the terminal tracker table and the names of the PNGs. The PNGs are redrawn only when what
-    they show changed (their inputs' digest is kept in `.plots.sha256`).
+    they show changed (their inputs' digest is kept in `.plots.sha256`). With a
+    `benchmark.plot_worker.PlotWorker`, they are drawn there: the caller waits for it.
     """
     table = report.write_tables(list(rows), out_dir)
     if importlib.util.find_spec("matplotlib") is None:
@@ -248,9 +249,10 @@ def write_reports(out_dir: Path, rows: Sequence[dict[str, Any]],
     current = all((out_dir / name).exists() for name in PLOTS) and stamp.exists() and \
         stamp.read_text().strip() == digest
     if not current:
-        from benchmark import plots
+        if plotter is not None:
+            plotter.draw(out_dir, list(rows), curves, (PLOTS_STAMP, digest + "\n"))
+        else:
+            from benchmark.plot_worker import draw_plots
 
-        plots.plot_metric_grid(list(rows), out_dir / "metrics.png")
-        plots.plot_curves(curves, out_dir / "success.png", out_dir / "precision.png")
-        fileio.write_atomic(stamp, digest + "\n")
+            draw_plots(out_dir, list(rows), curves, (PLOTS_STAMP, digest + "\n"))
     return table, list(PLOTS)

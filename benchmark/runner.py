@@ -105,9 +105,12 @@ def _check_space(clips: Sequence[Any], tasks_by_clip: dict[int, list[RunTask]], 
     check_free_space(config.frames_dir, sum(needs[:n_at_once]), "the decoded frames")
 
 
-def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
-                  progress: ProgressFn | None = None) -> BenchmarkResult:
-    """Plan, take finished runs from the cache, decode what is needed once, run the rest, score all."""
+def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig, progress: ProgressFn | None = None,
+                  on_compute: Callable[[], None] | None = None) -> BenchmarkResult:
+    """Plan, take finished runs from the cache, decode what is needed once, run the rest, score all.
+
+    `on_compute` is called once before anything is decoded or run, when there is something to compute.
+    """
     start = time.perf_counter()
     infos = clip_infos(clips)
     jobs = plan(infos, config)
@@ -138,6 +141,8 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
     if progress and jobs:
         progress(done[0], len(jobs), "cached" if done[0] else "starting")
     if tasks_by_clip:
+        if on_compute is not None:
+            on_compute()
         # Clips decoded at once: one serially, up to `jobs` on the pool, possibly all on a cluster.
         at_once = len(tasks_by_clip) if config.scheduler else 1 if config.jobs <= 1 else config.jobs
         _check_space(clips, tasks_by_clip, config, at_once)

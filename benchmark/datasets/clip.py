@@ -61,10 +61,19 @@ class Clip:
         """Number of frames (== number of decoded frames == len(ground_truth))."""
         return len(self.ground_truth)
 
-    def frames(self) -> Iterator[np.ndarray]:
-        """Decode all frames in order as BGR uint8 arrays of height x width x 3."""
+    def frames(self, out: np.ndarray | None = None) -> Iterator[np.ndarray]:
+        """Decode all frames in order as BGR uint8 arrays of height x width x 3.
+
+        With `out` (n_frames x height x width x 3 uint8), video frames are decoded straight into its
+        rows, and the rows are what is yielded (image frames are read, then copied in).
+        """
         if self.video is not None:
-            yield from _video_frames(self.video, self.n_frames, self.width, self.height)
+            yield from _video_frames(self.video, self.n_frames, self.width, self.height, out)
+            return
+        if out is not None:
+            for i, path in enumerate(self.images):
+                out[i] = read_image(path, (self.width, self.height))
+                yield out[i]
             return
         for path in self.images:
             yield read_image(path, (self.width, self.height))
@@ -134,12 +143,14 @@ def _probe_video(path: str, size: int, mtime_ns: int) -> VideoInfo:
     return VideoInfo(n_frames, frame.shape[1], frame.shape[0], float(fps))
 
 
-def _video_frames(path: Path, expected: int, width: int, height: int) -> Iterator[np.ndarray]:
+def _video_frames(path: Path, expected: int, width: int, height: int,
+                  out: np.ndarray | None = None) -> Iterator[np.ndarray]:
     cap = cv2.VideoCapture(str(path))
     n_frames = 0
     try:
         while True:
-            ok, frame = cap.read()
+            target = out[n_frames] if out is not None and n_frames < len(out) else None
+            ok, frame = cap.read(target) if target is not None else cap.read()
             if not ok:
                 break
             n_frames += 1

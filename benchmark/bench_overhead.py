@@ -1,0 +1,97 @@
+"""What the whole `flycamd benchmark` command costs beyond decoding the clips and the trackers' updates.
+
+    python -m benchmark.bench_overhead CLIP_OR_SUITE ... [--trackers kcf] [--jobs 1] [--res native]
+
+Runs, in this order and each in a fresh process: the command on an empty output folder with file facts
+(frame counts, hashes) not yet known, the same on a new empty folder with the facts known, and the
+cached re-run of the second. Against the decoding time of the clips (measured here, decoding every
+frame once, as the command must) and the trackers' own update time (the `seconds` column of the
+trajectories), it prints the cost per replayed frame of everything else, and the command's own
+breakdown line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _command(inputs: list[str], out: Path, args: argparse.Namespace) -> list[str]:
+    return [sys.executable, "-m", "flycamd", "benchmark", *inputs, "--trackers", args.trackers, "--jobs",
+            str(args.jobs), "--res", args.res, "--out", str(out), "--no-progress"]
+
+
+def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, str]:
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        sys.exit(f"benchmark failed ({proc.returncode}): {proc.stderr.strip()}")
+    return wall, proc.stdout
+
+
+def _updates(out: Path) -> tuple[float, int]:
+    """(seconds inside the trackers' update calls, frames replayed) over every trajectory file."""
+    seconds, frames = 0.0, 0
+    for path in (out / "trajectories").glob("*.csv"):
+        with path.open(newline="") as fh:
+            for row in csv.DictReader(fh):
+                frames += 1
+                if row["seconds"]:
+                    seconds += float(row["seconds"])
+    return seconds, frames
+
+
+def _decode_s(inputs: list[str]) -> tuple[float, int]:
+    from benchmark.datasets import resolve_inputs
+
+    clips = resolve_inputs(inputs)
+    start = time.perf_counter()
+    n = sum(1 for clip in clips for _ in clip.frames())
+    return time.perf_counter() - start, n
+
+
+def _line(text: str, prefix: str) -> str:
+    return next((line for line in text.splitlines() if line.startswith(prefix)), "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Measure and print."""
+    parser = argparse.ArgumentParser(prog="python -m benchmark.bench_overhead", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("inputs", nargs="+")
+    parser.add_argument("--trackers", default="kcf")
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--res", default="native")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="flycamd-bench-overhead-") as tmp:
+        env = {**os.environ, "FLYCAMD_CACHE_DIR": str(Path(tmp) / "facts")}
+        cold_s, _ = _run(_command(args.inputs, Path(tmp) / "cold", args), env)
+        warm_s, warm_out = _run(_command(args.inputs, Path(tmp) / "warm", args), env)
+        cached_s, _ = _run(_command(args.inputs, Path(tmp) / "warm", args), env)
+        updates_s, frames = _updates(Path(tmp) / "warm")
+        decode_s, n_decoded = _decode_s(args.inputs)
+    n_res = len(args.res.split(","))
+    print(f"{n_decoded} frames decoded in {decode_s:.2f} s ({decode_s / n_decoded * 1000:.2f} ms/frame); "
+          f"{frames} frames replayed ({args.trackers} at {args.res}, --jobs {args.jobs}), "
+          f"{updates_s:.2f} s inside update()")
+    runs = (("first run, facts unknown", cold_s, 2), ("first run, facts known", warm_s, 1))
+    for name, wall, decodes in runs:
+        rest = wall - decodes * decode_s - updates_s
+        print(f"{name:26s}: {wall:6.2f} s = {decodes} x decoding + updates + {rest:5.2f} s "
+              f"({rest / frames * 1000:.2f} ms per replayed frame)")
+    print(f"{'cached re-run':26s}: {cached_s:6.2f} s")
+    print(f"breakdown printed by the command (facts known): {_line(warm_out, 'time:')}")
+    if n_res > 1:
+        print("(several --res: decoding is counted once per clip; resizing is part of the rest)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
