@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import math
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -205,3 +207,56 @@ def test_results_csv_and_trajectories_recompute_the_metrics(tmp_path):
     meta = (tmp_path / "results.json").read_text()
     for needle in ('"opencv"', '"onnxruntime"', '"t_iou": 0.4', '"onepass"', '"sota"'):
         assert needle in meta
+
+
+def test_outputs_follow_the_umask_and_leave_no_frame_store(tmp_path):
+    from benchmark.cli import write_outputs
+
+    clip = _clip(20)
+    config = BenchmarkConfig(trackers=["mosse"], out_dir=tmp_path / "out")
+    old = os.umask(0o027)
+    try:
+        result = run_benchmark([clip], config)
+        write_outputs(config, result, [clip])
+    finally:
+        os.umask(old)
+    for name in ("results.csv", "results.json", "summary_tracker.md", "metrics.png"):
+        assert stat.S_IMODE((tmp_path / "out" / name).stat().st_mode) == 0o640, name
+    cache_files = list((tmp_path / "out" / "cache").glob("*.json"))
+    assert len(cache_files) == 1 and stat.S_IMODE(cache_files[0].stat().st_mode) == 0o640
+    assert not (tmp_path / "out" / ".frames").exists()
+
+
+def test_free_space_is_checked_before_anything_is_decoded(plugins, tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from flycamd.errors import DataError
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**12, 10**12 - 10**5, 10**5))
+    clip = _clip(cls=CountingClip)
+    need = 60 * 320 * 180 * 3 + 128
+    with pytest.raises(DataError, match=r"\.frames: not enough free space .* needs 0\.01 GB, 0\.00 GB free"):
+        run_benchmark([clip], BenchmarkConfig(trackers=["test-counting"], out_dir=tmp_path))
+    assert COUNTS["frames_calls"] == 0
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**12, 0, int(need * 1.02)))
+    result = run_benchmark([clip], BenchmarkConfig(trackers=["test-counting"], out_dir=tmp_path))
+    assert result.n_computed == 1 and COUNTS["frames_calls"] == 1
+
+
+def test_every_tracker_runs_on_read_only_frame_views(tmp_path):
+    from benchmark.frames import FrameSequence, decode_clip
+
+    clip = _clip(15)
+    path = tmp_path / "f.npy"
+    decode_clip(clip, [(clip.width, clip.height, str(path))])
+    frames = FrameSequence(path)
+    assert not frames[3].flags.writeable and np.shares_memory(frames[3], frames._frames)
+    assert np.array_equal(frames[3], list(clip.frames())[3])
+    names = [name for name in trackers.specs() if trackers.usable(name)]
+    assert {"csrt", "kcf", "mil", "mosse"} <= set(names)
+    result = run_benchmark([clip], BenchmarkConfig(trackers=names, out_dir=tmp_path / "out"))
+    assert not result.failures
+    for record in result.records:
+        assert record["errors"] == [], (record["tracker"], record["errors"])
