@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -136,3 +137,26 @@ def test_bad_scheduler_specs_give_one_line():
     for bad in ("local:0", "local", "10.0.0.5:8786", "tcp://host"):
         with pytest.raises(FlycamError, match="--scheduler"):
             parse_scheduler(bad)
+
+
+def test_cli_scheduler_local_gives_the_local_results(tmp_path):
+    import subprocess
+    import sys
+
+    def bench(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "flycamd", "benchmark", "--demo", "--trackers", "mosse",
+                               "--no-progress", *extra], capture_output=True, text=True, timeout=300)
+
+    local = bench("--jobs", "1", "--out", str(tmp_path / "local"))
+    dask = bench("--scheduler", "local:1", "--out", str(tmp_path / "dask"))
+    assert local.returncode == 0 and dask.returncode == 0, dask.stderr
+    assert "with scheduler local:1" in dask.stdout.splitlines()[-1]
+    records = {}
+    for where in ("local", "dask"):
+        (path,) = (tmp_path / where / "cache").glob("*.json")  # the same key, one run
+        rows = json.loads(path.read_text())["trajectory"]
+        records[where] = (path.name, [row[:7] + row[8:] for row in rows])
+    assert records["local"] == records["dask"]
+    bad = bench("--scheduler", "dask://nowhere", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "--scheduler 'dask://nowhere': expected local:N" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
