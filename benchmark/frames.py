@@ -57,7 +57,7 @@ def check_free_space(folder: Path, need: int, what: str) -> None:
 def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
     """Decode `clip` once and write every frame, resized to each (width, height), to its `.npy` path.
 
-    Frames are decoded straight into the memory-mapped files the jobs read. Returns the seconds taken.
+    Frames are written straight into the files the jobs memory-map. Returns the seconds taken.
     DataError before anything is written if the folder lacks the space.
     """
     start = time.perf_counter()
@@ -69,37 +69,40 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
     try:
         for width, height, path in targets:
             tmp = f"{path}.{os.getpid()}.tmp"
-            array = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, height, width, 3))
-            outs.append((width, height, path, tmp, array))
+            fh = open(tmp, "wb")  # noqa: SIM115  (closed below, or in finally)
+            np.lib.format.write_array_header_1_0(fh, {"descr": "|u1", "fortran_order": False,
+                                                      "shape": (n, height, width, 3)})
+            buffer = np.empty((height, width, 3), np.uint8)
+            outs.append((width, height, path, tmp, fh, buffer))
+        # Video frames are decoded into one reused buffer and written from it (readers that take
+        # `out`): no allocation or page fault per frame; the kernel copies each frame once.
+        native = np.empty((clip.height, clip.width, 3), np.uint8)
+        takes_out = "out" in inspect.signature(clip.frames).parameters
         count = 0
-        # Decode straight into the native-size file when there is one (readers that take `out`).
-        native = next((a for w, h, _, _, a in outs if (w, h) == (clip.width, clip.height)), None)
-        takes_out = native is not None and "out" in inspect.signature(clip.frames).parameters
         for i, frame in enumerate(clip.frames(out=native) if takes_out else clip.frames()):
             if i >= n:
                 break
             count += 1
-            for width, height, _, _, array in outs:
-                if array is native and takes_out:
-                    if not np.shares_memory(frame, array):
-                        array[i] = frame
-                elif (frame.shape[1], frame.shape[0]) == (width, height):
-                    array[i] = frame
+            for width, height, _, _, fh, buffer in outs:
+                if (frame.shape[1], frame.shape[0]) == (width, height):
+                    fh.write(np.ascontiguousarray(frame).data)
                 else:
                     shrink = width < frame.shape[1]
-                    cv2.resize(frame, (width, height), dst=array[i],
+                    cv2.resize(frame, (width, height), dst=buffer,
                                interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+                    fh.write(buffer.data)
         if count != n:
             raise DataError(f"{clip.path}: decoded {count} frames, the ground truth has {n}")
-        # No flush (msync): the jobs read the pages from the page cache, and a frame file is deleted
-        # after its jobs, usually before the kernel would write it back; os.replace only after every
-        # frame is in, so an interrupted decode never leaves a complete-looking file.
-        for _, _, path, tmp, array in outs:
-            del array
+        # No fsync: the jobs read the pages from the page cache, and a frame file is deleted after its
+        # jobs, usually before the kernel would write it back; os.replace only after every frame is
+        # in, so an interrupted decode never leaves a complete-looking file.
+        for _, _, path, tmp, fh, _ in outs:
+            fh.close()
             os.replace(tmp, path)
         outs = []
     finally:
-        for *_, tmp, _array in outs:
+        for *_, tmp, fh, _ in outs:
+            fh.close()
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
     return time.perf_counter() - start

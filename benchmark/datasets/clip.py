@@ -64,16 +64,11 @@ class Clip:
     def frames(self, out: np.ndarray | None = None) -> Iterator[np.ndarray]:
         """Decode all frames in order as BGR uint8 arrays of height x width x 3.
 
-        With `out` (n_frames x height x width x 3 uint8), video frames are decoded straight into its
-        rows, and the rows are what is yielded (image frames are read, then copied in).
+        With `out` (one height x width x 3 uint8 frame), video frames are decoded into it and it is what
+        is yielded, overwritten by the next frame: no allocation per frame.
         """
         if self.video is not None:
             yield from _video_frames(self.video, self.n_frames, self.width, self.height, out)
-            return
-        if out is not None:
-            for i, path in enumerate(self.images):
-                out[i] = read_image(path, (self.width, self.height))
-                yield out[i]
             return
         for path in self.images:
             yield read_image(path, (self.width, self.height))
@@ -149,8 +144,7 @@ def _video_frames(path: Path, expected: int, width: int, height: int,
     n_frames = 0
     try:
         while True:
-            target = out[n_frames] if out is not None and n_frames < len(out) else None
-            ok, frame = cap.read(target) if target is not None else cap.read()
+            ok, frame = cap.read(out) if out is not None else cap.read()
             if not ok:
                 break
             n_frames += 1
