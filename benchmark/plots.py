@@ -83,7 +83,12 @@ def metric_grid_figure(rows: Sequence[Mapping[str, object]], path: str | Path = 
     groups = list(dict.fromkeys(r["res"] for r in summary if r["res"] != ALL)) + [ALL]
     value = {(str(r["tracker"]), r["res"]): r for r in summary}
     n_rows = math.ceil(len(metrics) / GRID_COLUMNS)
-    fig = _figure(figsize=(3.2 * GRID_COLUMNS, 2.6 * n_rows + 0.6), layout="constrained")
+    # Fixed margins rather than the constrained layout engine: the same look, a second less to draw.
+    height_in = 2.6 * n_rows + 0.6
+    legend_in = 0.45 + 0.2 * math.ceil(len(groups) / 4)
+    fig = _figure(figsize=(3.2 * GRID_COLUMNS, height_in))
+    fig.subplots_adjust(left=0.04, right=0.99, bottom=0.7 / height_in, top=1 - (legend_in + 0.3) / height_in,
+                        wspace=0.28, hspace=0.8)
     axes = fig.subplots(n_rows, GRID_COLUMNS, squeeze=False).ravel()
     x = np.arange(len(trackers))
     width = 0.8 / len(groups)
@@ -101,7 +106,8 @@ def metric_grid_figure(rows: Sequence[Mapping[str, object]], path: str | Path = 
     for ax in axes[len(metrics) :]:
         ax.set_visible(False)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncols=min(len(groups), 4), title="resolution")
+    fig.legend(handles, labels, loc="upper center", ncols=min(len(groups), 4), title="resolution",
+               fontsize=9, title_fontsize=9, frameon=False)
     return fig
 
 
@@ -131,7 +137,8 @@ def _plot_curve_kind(
     xlabel, ylabel, name, figure = _CURVES[kind]
     data = {t: tuple(np.asarray(v, float) for v in c[kind]) for t, c in curves.items()}
     score = {t: figure(*xy) for t, xy in data.items()}
-    fig = _figure(figsize=(6.4, 4.8), layout="constrained")
+    fig = _figure(figsize=(6.4, 4.8))
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.11, top=0.93)
     ax = fig.subplots()
     for i, tracker in sorted(enumerate(data), key=lambda it: -np.nan_to_num(score[it[1]], nan=-1.0)):
         ax.plot(*data[tracker], color=f"C{i % 10}", label=f"{tracker} [{name} {_fmt(score[tracker])}]")
