@@ -187,7 +187,9 @@ def load_clips(args: argparse.Namespace) -> list[Any]:
         raise FlycamError("no clips given: name clips, suite files or folders of clips, or use --demo")
     from benchmark.datasets import resolve_inputs
 
-    clips = resolve_inputs(args.inputs)
+    # A cluster's workers reopen the clips by path: make the paths independent of this working directory.
+    inputs = [os.path.abspath(p) for p in args.inputs] if getattr(args, "scheduler", None) else args.inputs
+    clips = resolve_inputs(inputs)
     if not clips:
         raise FlycamError(f"no clips found in {', '.join(args.inputs)}")
     return clips

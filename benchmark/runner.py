@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -89,10 +90,13 @@ def _tasks(clips: Sequence[Any], jobs: Sequence[Job], config: BenchmarkConfig,
             records[job.key] = cached
             if not needs_video:
                 continue
-        frames_file = frames_path(config, job.clip, job.width, job.height)
+        # Absolute paths: a worker of a cluster need not share this process's working directory.
+        frames_file = os.path.abspath(frames_path(config, job.clip, job.width, job.height))
+        cache_file = os.path.abspath(cache_path(config, job.key))
+        video_file = os.path.abspath(vfile) if vfile is not None and needs_video else None
         tasks_by_clip.setdefault(job.clip.index, []).append(RunTask(
-            job, specs[job.tracker], config.protocol, str(frames_file), str(cache_path(config, job.key)),
-            config.t_dist, str(vfile) if needs_video else None, cached, clips[job.clip.index]))
+            job, specs[job.tracker], config.protocol, frames_file, cache_file, config.t_dist, video_file,
+            cached, clips[job.clip.index]))
     return tasks_by_clip
 
 
