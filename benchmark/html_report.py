@@ -517,14 +517,13 @@ def _thumbnail(frame: np.ndarray, view: RunView, index: int) -> str:
     from flycamd.overlay import GREEN, RED, draw_box
 
     image = frame.copy()
-    scale = (view.native, view.size)
     assert view.gt is not None
-    g = view.gt[index]
+    g = view.gt[index]  # boxes are in pixels of the evaluated size; the frame is native
     if g.box is not None:
         draw_box(image, g.box.rescaled(view.size, view.native), GREEN, "", 2)
     result = view.trajectory.results[index]
     if result is not None and result.box is not None:
-        draw_box(image, result.box.rescaled(scale[1], scale[0]), RED, "", 2)
+        draw_box(image, result.box.rescaled(view.size, view.native), RED, "", 2)
     h = max(1, round(image.shape[0] * THUMB_WIDTH / image.shape[1]))
     small = cv2.resize(image, (THUMB_WIDTH, h), interpolation=cv2.INTER_AREA)
     ok, data = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
