@@ -160,3 +160,27 @@ def test_cli_scheduler_local_gives_the_local_results(tmp_path):
     bad = bench("--scheduler", "dask://nowhere", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "--scheduler 'dask://nowhere': expected local:N" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_a_worker_decodes_the_frames_it_lacks(tmp_path):
+    from benchmark.plan import clip_infos, plan
+    from benchmark.replay import OnePass
+    from benchmark.tasks import RunTask, run_task
+    from flycamd.errors import DataError
+
+    clip = _clips()[1]
+    config = BenchmarkConfig(trackers=["kcf"], out_dir=tmp_path)
+    (job,) = plan(clip_infos([clip]), config)
+    frames = tmp_path / "frames.npy"
+
+    def task(source):
+        return RunTask(job, trackers.get_spec("kcf"), OnePass(), str(frames), str(tmp_path / "run.json"),
+                       0.1, source=source)
+
+    with pytest.raises(DataError, match="frames.npy is missing"):
+        run_task(task(None))
+    record = run_task(task(clip))  # decodes first, as a worker that lacks the file does
+    assert record["decode_s"] > 0 and frames.exists()
+    assert np.array_equal(np.load(frames)[7], list(clip.frames())[7])
+    local = run_benchmark([clip], config)
+    assert [row[:7] for row in record["trajectory"]] == [row[:7] for row in local.records[0]["trajectory"]]
