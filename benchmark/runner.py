@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -89,10 +90,13 @@ def _tasks(clips: Sequence[Any], jobs: Sequence[Job], config: BenchmarkConfig,
             records[job.key] = cached
             if not needs_video:
                 continue
-        frames_file = frames_path(config, job.clip, job.width, job.height)
+        # Absolute paths: a worker of a cluster need not share this process's working directory.
+        frames_file = os.path.abspath(frames_path(config, job.clip, job.width, job.height))
+        cache_file = os.path.abspath(cache_path(config, job.key))
+        video_file = os.path.abspath(vfile) if vfile is not None and needs_video else None
         tasks_by_clip.setdefault(job.clip.index, []).append(RunTask(
-            job, specs[job.tracker], config.protocol, str(frames_file), str(cache_path(config, job.key)),
-            config.t_dist, str(vfile) if needs_video else None, cached, clips[job.clip.index]))
+            job, specs[job.tracker], config.protocol, frames_file, cache_file, config.t_dist, video_file,
+            cached, clips[job.clip.index]))
     return tasks_by_clip
 
 
@@ -105,9 +109,12 @@ def _check_space(clips: Sequence[Any], tasks_by_clip: dict[int, list[RunTask]], 
     check_free_space(config.frames_dir, sum(needs[:n_at_once]), "the decoded frames")
 
 
-def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
-                  progress: ProgressFn | None = None) -> BenchmarkResult:
-    """Plan, take finished runs from the cache, decode what is needed once, run the rest, score all."""
+def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig, progress: ProgressFn | None = None,
+                  on_compute: Callable[[], None] | None = None) -> BenchmarkResult:
+    """Plan, take finished runs from the cache, decode what is needed once, run the rest, score all.
+
+    `on_compute` is called once before anything is decoded or run, when there is something to compute.
+    """
     start = time.perf_counter()
     infos = clip_infos(clips)
     jobs = plan(infos, config)
@@ -138,6 +145,8 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig,
     if progress and jobs:
         progress(done[0], len(jobs), "cached" if done[0] else "starting")
     if tasks_by_clip:
+        if on_compute is not None:
+            on_compute()
         # Clips decoded at once: one serially, up to `jobs` on the pool, possibly all on a cluster.
         at_once = len(tasks_by_clip) if config.scheduler else 1 if config.jobs <= 1 else config.jobs
         _check_space(clips, tasks_by_clip, config, at_once)

@@ -61,10 +61,14 @@ class Clip:
         """Number of frames (== number of decoded frames == len(ground_truth))."""
         return len(self.ground_truth)
 
-    def frames(self) -> Iterator[np.ndarray]:
-        """Decode all frames in order as BGR uint8 arrays of height x width x 3."""
+    def frames(self, out: np.ndarray | None = None) -> Iterator[np.ndarray]:
+        """Decode all frames in order as BGR uint8 arrays of height x width x 3.
+
+        With `out` (one height x width x 3 uint8 frame), video frames are decoded into it and it is what
+        is yielded, overwritten by the next frame: no allocation per frame.
+        """
         if self.video is not None:
-            yield from _video_frames(self.video, self.n_frames, self.width, self.height)
+            yield from _video_frames(self.video, self.n_frames, self.width, self.height, out)
             return
         for path in self.images:
             yield read_image(path, (self.width, self.height))
@@ -134,12 +138,13 @@ def _probe_video(path: str, size: int, mtime_ns: int) -> VideoInfo:
     return VideoInfo(n_frames, frame.shape[1], frame.shape[0], float(fps))
 
 
-def _video_frames(path: Path, expected: int, width: int, height: int) -> Iterator[np.ndarray]:
+def _video_frames(path: Path, expected: int, width: int, height: int,
+                  out: np.ndarray | None = None) -> Iterator[np.ndarray]:
     cap = cv2.VideoCapture(str(path))
     n_frames = 0
     try:
         while True:
-            ok, frame = cap.read()
+            ok, frame = cap.read(out) if out is not None else cap.read()
             if not ok:
                 break
             n_frames += 1
