@@ -41,13 +41,14 @@ class DetectionRequest:
     lost_s: float = 0.0
     full_frame: bool = False
     target_id: int = 0  # changes with each ground-station selection: a new target to learn
+    learn: bool = True  # the track descends from the selection: an agreeing check may teach the template
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         b = self.box
         mailbox.post(
             [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
-             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id]
+             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0]
         )
 
     @classmethod
@@ -58,7 +59,7 @@ class DetectionRequest:
             return None
         v = got[1]
         box = Box(v[3], v[4], v[5], v[6]) if v[2] else None
-        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]))
+        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]), bool(v[10]))
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,7 @@ class AppearanceModel:
         self.max_distance = max_distance
         self.max_views = max_views
         self.views: list[np.ndarray] = []
+        self.shape: Box | None = None  # the last box learnt: the target's shape as the detector sees it
 
     @property
     def hist(self) -> np.ndarray | None:
@@ -173,6 +175,7 @@ class AppearanceModel:
         hist = self.histogram(frame, box)
         if hist is None:
             return
+        self.shape = box
         if not self.views:
             self.views.append(hist)
             return
@@ -220,10 +223,10 @@ def pick_target(
     """The target among `detections` for `request`.
 
     Verify: the detection within the gate around the tracked box that best continues it (the tracker
-    judges agreement); one that agrees (IoU >= 0.4) teaches the appearance model. Acquire: among the
-    detections whose appearance matches the target, the best continuation within a gate around the
-    last box that widens with the time since the loss; else the closest in appearance anywhere (the
-    most confident while nothing is learnt).
+    judges agreement); one that agrees (IoU >= 0.4) teaches the appearance model if the request says
+    the track descends from the selection. Acquire: among the detections whose appearance matches the
+    target, the best continuation within a gate around the last box that widens with the time since
+    the loss; while nothing is learnt, else the most confident anywhere.
     """
     from flycamd.detectors import match_score, within_gate
 
@@ -237,7 +240,7 @@ def pick_target(
         if not gated:
             return None
         best = max(gated, key=lambda d: (match_score(d, request.box), d.confidence))
-        if best.box.iou(request.box) >= 0.4:
+        if best.box.iou(request.box) >= 0.4 and request.learn:
             appearance.learn(frame, best.box)
         return best
     scored = [(appearance.distance(frame, d.box), d) for d in candidates]
@@ -248,12 +251,15 @@ def pick_target(
         return None
     if request.box is not None:
         jump = widened_jump(request.lost_s, gate_growth_per_s)
-        matching = [(dist, d) for dist, d in matching if similar_shape(d.box, request.box)]
+        shape = appearance.shape or request.box  # the last box may have drifted out of shape
+        matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
         gated = [(dist, d) for dist, d in matching
                  if within_gate(d, request.box, frame_size=size, max_centre_jump=0.0,
                                 max_centre_jump_boxes=jump, max_scale_change=3.0)]
         if gated:
             return max(gated, key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence))[1]
+        if appearance.views:  # a known target is looked for only inside the gate, which widens with time
+            return None
     if not matching:
         return None
     if not appearance.views:

@@ -108,6 +108,10 @@ class TrackRun:
         self.last_index = 0
         self._next_id = request_id_base
         self.target_id = 0  # counts selections: the detector forgets what it learnt of an earlier target
+        # The current track descends from the selection (or the first acquisition) without a detector
+        # re-acquisition in between: only such a track teaches the target's appearance template, so a
+        # wrong re-acquisition cannot make the template look like someone else.
+        self.trusted = True
         self._event = ""
         self.on_state: Callable[[TrackState], None] | None = None
 
@@ -187,6 +191,10 @@ class TrackRun:
 
     def _now_tracking(self, reason: str) -> None:
         metrics.REINITS.labels(reason=reason).inc()
+        if reason in ("select", "initial_box", "start"):
+            self.trusted = True
+        elif reason == "lost":
+            self.trusted = False
         self.ever_tracked = True
         self.loss.reset()
         self.verification.reset(self.clock())
@@ -299,7 +307,7 @@ class TrackRun:
             request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
-                                   request.full_frame, self.target_id)
+                                   request.full_frame, self.target_id, self.trusted)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
