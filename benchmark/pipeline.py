@@ -230,7 +230,9 @@ def daemon_config(path: str | None, overrides: Sequence[tuple[str, Any]] = ()) -
             if not isinstance(node, dict):
                 raise FlycamError(f"--param {dotted}: {part} is not a section")
         node[leaf] = value
-    return cfgmod.load(DaemonConfig, yaml.safe_dump(tree), f"{source} with --param")
+    from flycamd.daemon.defaults import resolve_auto
+
+    return resolve_auto(cfgmod.load(DaemonConfig, yaml.safe_dump(tree), f"{source} with --param"))
 
 
 def _relative(box: Any, width: int, height: int) -> tuple[float, float, float, float]:
@@ -255,9 +257,10 @@ class Pipeline(Protocol):
                 "select": self.select}
 
     def _config(self) -> Any:
+        from flycamd.daemon.defaults import resolve_auto
         from flycamd.daemon.settings import DaemonConfig
 
-        return self.config if self.config is not None else DaemonConfig()
+        return resolve_auto(self.config if self.config is not None else DaemonConfig())
 
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],
             ground_truth: Sequence[GroundTruthFrame], label: str = "tracker", fps: float = 30.0,

@@ -22,22 +22,22 @@ ring:
   slots: 32
 # tracker process
 tracker:
-  # tracker from the registry (`flycamd trackers` lists them)
-  name: kcf
+  # tracker from the registry (`flycamd trackers` lists them); auto: nano, the best measured, or csrt where nano's model files are missing (a one-line warning says how to fetch them)
+  name: auto
   # for trackers that report a score: below it counts as a failure (null: use only the tracker's own ok flag) (>= 0.0; <= 1.0)
   score_threshold: null
   # [rx, ry, rw, rh] normalised box to track from the first frame, like a ground-station selection (null: wait for a detection)
   initial_box: null
 # detector process
 detector:
-  # detector: hog (OpenCV people detector, no model file), yolox, nanodet, fastestdet (one of hog, yolox, nanodet, fastestdet)
-  name: hog
+  # detector: auto (yolox, the best measured, or hog where its model file is missing), hog (OpenCV people detector, no model file), yolox, nanodet, fastestdet (one of auto, hog, yolox, nanodet, fastestdet)
+  name: auto
   # minimum detection confidence (>= 0.0; <= 1.0)
   conf_threshold: 0.4
   # IoU above which overlapping detections are merged (>= 0.0; <= 1.0)
   nms_iou: 0.45
-  # class ids that count as the target (COCO: 0 = person)
-  classes: [0]
+  # class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); the first is what acquisition without a selection looks for; a selected target's class is learnt
+  classes: [0, 1, 2, 3]
   # network input size in pixels (null: the model's own) (>= 32; <= 4096)
   input_size: null
   # CPU threads for the detector (>= 1; <= 64)
@@ -51,9 +51,9 @@ reinit:
   # latency compensation: at most this many frames are fast-forwarded after initialising on the detection's frame; beyond, init on the newest frame (>= 0; <= 1024)
   max_catchup_frames: 12
   # every this many seconds the detector checks the tracked box (0: never) (>= 0.0; <= 3600)
-  verify_interval_s: 1.0
+  verify_interval_s: 0.3
   # a check disagrees when the best detection's IoU with the track is below this (>= 0.0; <= 1.0)
-  verify_iou: 0.3
+  verify_iou: 0.1
   # consecutive disagreeing checks before re-initialising (or, with no detection at all, declaring the target lost) (>= 1; <= 100)
   verify_failures: 2
   # re-acquiring outside the gate takes only a detection whose colour histogram is within this Bhattacharyya distance of the target's (learnt from verified tracks; 1 = off) (>= 0.0; <= 1.0)
@@ -62,6 +62,18 @@ reinit:
   failure_frames: 1
   # a tracked box narrower or lower than this many pixels counts as a failure (>= 0.0; <= 10000)
   min_box_px: 4.0
+  # a tracker score at or above this means the tracker is confident in its box: detector misses never end such a track (1: the score never vouches for the box; NanoTrack's stays above 0.9 on background) (>= 0.0; <= 1.0)
+  confident_score: 1.0
+  # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost (>= 1; <= 1000)
+  absence_checks: 2
+  # only a detection at least this confident can disagree with (and re-initialise) a track (>= 0.0; <= 1.0)
+  disagree_conf: 0.5
+  # while searching with a last known box, every this many detection requests cover the whole frame; the others a crop around the box at native resolution (>= 1; <= 1000)
+  full_frame_every: 3
+  # detection crop side in multiples of the box's longer side (at least the network input; 0: always the whole frame) (>= 0.0; <= 100.0)
+  crop_scale: 6.0
+  # after a loss, the acquisition gate and crop grow by this fraction of their size per second (>= 0.0; <= 100.0)
+  gate_growth_per_s: 0.5
 # process supervision
 supervisor:
   # restarts allowed within restart_window_s before the daemon exits non-zero (>= 0; <= 1000)

@@ -41,7 +41,7 @@ def test_every_key_is_documented_in_the_example():
 
 def test_defaults_run_anywhere():
     cfg = DaemonConfig()
-    assert cfg.detector.name == "hog" and cfg.tracker.name in ("kcf", "csrt")
+    assert cfg.detector.name == "auto" and cfg.tracker.name == "auto"
     assert cfg.control.enabled is False and cfg.metrics.port == 9120 and cfg.metrics.host == "127.0.0.1"
     assert isinstance(cfg.control, ControlSettings) and isinstance(cfg.mavlink, MavlinkSettings)
 

@@ -56,7 +56,8 @@ def test_acquisition_asks_for_the_whole_frame_every_nth_request_and_paces_empty_
 
 
 def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalikes() -> None:
-    v = Verification(_reinit(confident_score=0.5, absence_checks=2, verify_failures=2, disagree_conf=0.5))
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2, verify_failures=2, disagree_conf=0.5,
+                             verify_iou=0.3))
     track = Box(100, 100, 20, 50)
     v.seen = True
     for _ in range(5):  # a confident tracker survives any number of misses

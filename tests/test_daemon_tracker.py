@@ -131,7 +131,7 @@ def test_verification_reinitialises_on_confident_disagreement_ignores_lookalikes
         clip, ring):
     frames, gt = clip
     loop = TrackerLoop(
-        _cfg(reinit__verify_failures=2, reinit__absence_checks=2,
+        _cfg(reinit__verify_failures=2, reinit__absence_checks=2, reinit__verify_iou=0.3,
              tracker__initial_box=list(gt[1].to_relative(320, 240))),
         ring,
         lambda r: None,

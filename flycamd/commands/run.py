@@ -72,7 +72,9 @@ def effective_config(args: argparse.Namespace):  # noqa: ANN201 - DaemonConfig
         if not 0 <= args.metrics_port <= 65535:
             raise FlycamError(f"--metrics-port must be 0..65535, got {args.metrics_port}")
         cfg = replace_path(cfg, "metrics.port", args.metrics_port)
-    return cfg
+    from flycamd.daemon.defaults import resolve_auto
+
+    return resolve_auto(cfg)
 
 
 def _set_log_level(cfg, args: argparse.Namespace) -> None:  # noqa: ANN001

@@ -68,7 +68,11 @@ class RingSettings:
 class TrackerSettings:
     """The single-object tracker process."""
 
-    name: str = opt("kcf", "tracker from the registry (`flycamd trackers` lists them)")
+    name: str = opt(
+        "auto",
+        "tracker from the registry (`flycamd trackers` lists them); auto: nano, the best measured, "
+        "or csrt where nano's model files are missing (a one-line warning says how to fetch them)",
+    )
     score_threshold: float | None = opt(
         None,
         "for trackers that report a score: below it counts as a failure "
@@ -102,13 +106,18 @@ class DetectorSettings:
     """The detector process that finds the target for (re-)initialisation."""
 
     name: str = opt(
-        "hog",
-        "detector: hog (OpenCV people detector, no model file), yolox, nanodet, fastestdet",
-        choices=("hog", "yolox", "nanodet", "fastestdet"),
+        "auto",
+        "detector: auto (yolox, the best measured, or hog where its model file is missing), hog "
+        "(OpenCV people detector, no model file), yolox, nanodet, fastestdet",
+        choices=("auto", "hog", "yolox", "nanodet", "fastestdet"),
     )
     conf_threshold: float = opt(0.4, "minimum detection confidence", min=0.0, max=1.0)
     nms_iou: float = opt(0.45, "IoU above which overlapping detections are merged", min=0.0, max=1.0)
-    classes: list[int] = opt([0], "class ids that count as the target (COCO: 0 = person)")
+    classes: list[int] = opt(
+        [0, 1, 2, 3],
+        "class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); the first "
+        "is what acquisition without a selection looks for; a selected target's class is learnt",
+    )
     input_size: int | None = opt(
         None, "network input size in pixels (null: the model's own)", min=32, max=4096
     )
@@ -136,10 +145,10 @@ class ReinitSettings:
         max=1024,
     )
     verify_interval_s: float = opt(
-        1.0, "every this many seconds the detector checks the tracked box (0: never)", min=0.0, max=3600
+        0.3, "every this many seconds the detector checks the tracked box (0: never)", min=0.0, max=3600
     )
     verify_iou: float = opt(
-        0.3, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
+        0.1, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
     )
     verify_failures: int = opt(
         2,
@@ -169,14 +178,15 @@ class ReinitSettings:
     )
 
     confident_score: float = opt(
-        0.5,
+        1.0,
         "a tracker score at or above this means the tracker is confident in its box: detector misses "
-        "never end such a track, and a detection that does not even touch it is a look-alike",
+        "never end such a track (1: the score never vouches for the box; NanoTrack's stays above 0.9 "
+        "on background)",
         min=0.0,
         max=1.0,
     )
     absence_checks: int = opt(
-        3,
+        2,
         "consecutive checks finding no target near the track (while the tracker is not confident, or "
         "reports no score) before the target counts as absent and is lost",
         min=1,

@@ -132,7 +132,9 @@ class Supervisor:
         record: str | None = None,
         notifier: Notifier | None = None,
     ) -> None:
-        self.cfg = cfg
+        from flycamd.daemon.defaults import resolve_auto
+
+        self.cfg = resolve_auto(cfg)  # tracker / detector "auto": the measured defaults
         self._reload_config = reload
         self.notifier = notifier or Notifier()
         self.watchdog = WatchdogFeeder(self.notifier)
