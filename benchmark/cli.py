@@ -291,7 +291,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"warning: {n_errors} tracker errors were recorded as failures (see results.json runs[].extra)",
               file=sys.stderr)
     print(table, end="" if table.endswith("\n") else "\n")
-    if args.trackers is None:
+    if args.trackers is None and args.protocol != "pipeline":
         from flycamd import trackers
 
         skipped = [name for name in trackers.specs() if name not in names]

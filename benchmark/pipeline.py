@@ -46,7 +46,8 @@ logger = logging.getLogger(__name__)
 IDLE_COST_S = 0.001  # a frame taken while searching without a tracker (copy, bookkeeping)
 # Seconds per call on the 2-core development machine (x86-64, one thread, 1280x720 frames; the DNN
 # trackers and detectors work on fixed-size inputs, so their cost barely depends on the frame size).
-# Measured with `python -m benchmark.pipeline --measure-costs`; scale=2 models a companion computer
+# Measured with `python -m benchmark.pipeline --measure-costs ../shared/data/seedfmt/Person12.mp4`
+# (rounded); scale=2 models a companion computer
 # half as fast.
 TRACKER_COSTS_S: dict[str, float] = {
     "nano": 0.006, "vit": 0.008, "csrt": 0.025, "kcf": 0.003, "mil": 0.030, "boosting": 0.030,
@@ -381,3 +382,65 @@ class Realtime(Protocol):
             trajectory.results[newest - 1] = result
             standing, last = result, newest
         return trajectory
+
+
+def measure_costs(clip_path: str, n: int = 30) -> dict[str, float]:
+    """Median seconds per call of each usable tracker and detector on a clip's frames (one thread)."""
+    import cv2
+
+    from flycamd import detectors, trackers
+    from flycamd.daemon.detector import make_detector
+    from flycamd.daemon.settings import DetectorSettings
+
+    cv2.setNumThreads(1)
+    cap = cv2.VideoCapture(clip_path)
+    frames = []
+    while len(frames) < n + 1:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    if len(frames) < 2:
+        raise FlycamError(f"{clip_path}: cannot read frames to measure costs")
+    h, w = frames[0].shape[:2]
+    box = (w / 2 - 20, h / 2 - 40, 40, 80)
+    out: dict[str, float] = {}
+    for name in TRACKER_COSTS_S:
+        if not trackers.usable(name):
+            continue
+        from flycamd.core import Box
+
+        tracker = trackers.create(name)
+        tracker.init(frames[0], Box(*box))
+        times = []
+        for frame in frames[1:]:
+            start = time.perf_counter()
+            tracker.update(frame)
+            times.append(time.perf_counter() - start)
+        out[f"tracker {name}"] = float(np.median(times))
+    for name in DETECTOR_COSTS_S:
+        if not detectors.usable(name):
+            continue
+        detector = make_detector(DetectorSettings(name=name))
+        times = []
+        for frame in frames[: min(10, len(frames))]:
+            start = time.perf_counter()
+            detector.detect(frame)
+            times.append(time.perf_counter() - start)
+        out[f"detector {name}"] = float(np.median(times))
+    return out
+
+
+if __name__ == "__main__":
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m benchmark.pipeline",
+                                     description="measure the per-call costs of the cost table")
+    parser.add_argument("--measure-costs", metavar="CLIP", required=True,
+                        help="a video file (e.g. ../shared/data/seedfmt/Person12.mp4)")
+    args = parser.parse_args()
+    for key, seconds in measure_costs(args.measure_costs).items():
+        print(f"{key}: {seconds * 1e3:.1f} ms")
+    sys.exit(0)
