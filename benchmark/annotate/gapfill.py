@@ -60,13 +60,19 @@ def frames_needed(boxes: Sequence[Box | None], max_gap_frames: int) -> set[int]:
 
 def _run(make_tracker: Callable[[], Tracker], frames: Mapping[int, np.ndarray], anchor: int, box: Box,
          order: range) -> dict[int, Box]:
-    tracker = make_tracker()
-    tracker.init(frames[anchor], box)
+    """The daemon's tracker-run loop (without a detector) from the anchor through `order`."""
+    from flycamd.daemon.settings import DaemonConfig
+    from flycamd.daemon.trackrun import NoDetector, TrackRun, tracker_only
+
+    run = TrackRun(tracker_only(DaemonConfig()), lambda k: frames.get(k - 1), NoDetector(),
+                   make_tracker=make_tracker)
+    run.finish(anchor + 1, run.start(anchor + 1, frames[anchor], box).result)
     out = {}
     for t in order:
-        result = tracker.update(frames[t])
-        if result.has_hypothesis:
-            out[t] = result.box
+        result = run.process(t + 1, frames[t]).result
+        box_t = run.finish(t + 1, result)
+        if box_t is not None:
+            out[t] = box_t
     return out
 
 

@@ -59,6 +59,27 @@ class DetectorLink(Protocol):
         """The latest answer, or None."""
 
 
+class NoDetector:
+    """A detector link that never answers: the loop then runs on the tracker alone (demo, gap filling)."""
+
+    def post(self, request: DetectionRequest) -> None:
+        """Ignore the request."""
+
+    def take(self) -> DetectionAnswer | None:
+        """No answer, ever."""
+        return None
+
+
+def tracker_only(cfg: DaemonConfig) -> DaemonConfig:
+    """The config for a run without a detector: no acquisition, no verification, and a tracker that is
+    never dropped (with nobody to re-initialise it, it keeps updating and may recover)."""
+    from flycamd.config import replace_path
+
+    cfg = replace_path(cfg, "reinit.auto_acquire", False)
+    cfg = replace_path(cfg, "reinit.failure_frames", 1000000)
+    return replace_path(cfg, "reinit.verify_interval_s", 0.0)
+
+
 @dataclass
 class Step:
     """The outcome of one frame: the result to publish, the state after it, what happened."""
@@ -154,6 +175,13 @@ class TrackRun:
         result = self.tracker.update(frame)
         metrics.TRACKER_UPDATE.observe(time.perf_counter() - start)
         return self._checked(result, width, height)
+
+    def start(self, index: int, frame: np.ndarray, box: Box, reason: str = "select") -> Step:
+        """Initialise on frame `index` with a pixel box now (a selection without the message queue)."""
+        self.last_index = index
+        self._event = ""
+        self.paused = False
+        return Step(self._init_on(frame, box, reason), self.state, self._event)
 
     def resume(self, frame: np.ndarray) -> TrackResult | None:
         """After a config reload: re-initialise on the last good box (None if there is none)."""
