@@ -59,6 +59,27 @@ class DetectorLink(Protocol):
         """The latest answer, or None."""
 
 
+class NoDetector:
+    """A detector link that never answers: the loop then runs on the tracker alone (demo, gap filling)."""
+
+    def post(self, request: DetectionRequest) -> None:
+        """Ignore the request."""
+
+    def take(self) -> DetectionAnswer | None:
+        """No answer, ever."""
+        return None
+
+
+def tracker_only(cfg: DaemonConfig) -> DaemonConfig:
+    """The config for a run without a detector: no acquisition, no verification, and a tracker that is
+    never dropped (with nobody to re-initialise it, it keeps updating and may recover)."""
+    from flycamd.config import replace_path
+
+    cfg = replace_path(cfg, "reinit.auto_acquire", False)
+    cfg = replace_path(cfg, "reinit.failure_frames", 1000000)
+    return replace_path(cfg, "reinit.verify_interval_s", 0.0)
+
+
 @dataclass
 class Step:
     """The outcome of one frame: the result to publish, the state after it, what happened."""
@@ -108,6 +129,10 @@ class TrackRun:
         self.last_index = 0
         self._next_id = request_id_base
         self.target_id = 0  # counts selections: the detector forgets what it learnt of an earlier target
+        # The current track descends from the selection (or the first acquisition) without a detector
+        # re-acquisition in between: only such a track teaches the target's appearance template, so a
+        # wrong re-acquisition cannot make the template look like someone else.
+        self.trusted = True
         self._event = ""
         self.on_state: Callable[[TrackState], None] | None = None
 
@@ -151,6 +176,13 @@ class TrackRun:
         metrics.TRACKER_UPDATE.observe(time.perf_counter() - start)
         return self._checked(result, width, height)
 
+    def start(self, index: int, frame: np.ndarray, box: Box, reason: str = "select") -> Step:
+        """Initialise on frame `index` with a pixel box now (a selection without the message queue)."""
+        self.last_index = index
+        self._event = ""
+        self.paused = False
+        return Step(self._init_on(frame, box, reason), self.state, self._event)
+
     def resume(self, frame: np.ndarray) -> TrackResult | None:
         """After a config reload: re-initialise on the last good box (None if there is none)."""
         return None if self.last_box is None else self._init_on(frame, self.last_box, "reload")
@@ -187,6 +219,10 @@ class TrackRun:
 
     def _now_tracking(self, reason: str) -> None:
         metrics.REINITS.labels(reason=reason).inc()
+        if reason in ("select", "initial_box", "start"):
+            self.trusted = True
+        elif reason == "lost":
+            self.trusted = False
         self.ever_tracked = True
         self.loss.reset()
         self.verification.reset(self.clock())
@@ -299,7 +335,7 @@ class TrackRun:
             request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
-                                   request.full_frame, self.target_id)
+                                   request.full_frame, self.target_id, self.trusted)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
