@@ -44,7 +44,8 @@ class Rig:
         self.sim = FakeAutopilot(SimSettings(profile=profile, gcs_listen="udpin:127.0.0.1:0", **(sim or {})))
         self.sim.start()
         self.control = replace(
-            ControlSettings(enabled=True, camera=CameraModelSettings(hfov_deg=HFOV)), **(control or {})
+            ControlSettings(enabled=True, mode="gimbal_rate", camera=CameraModelSettings(hfov_deg=HFOV)),
+            **(control or {}),
         )
         self.mav = MavlinkSettings(connection=self.sim.address, profile=profile, **(mav or {}))
         self.records: queue.Queue = queue.Queue(maxsize=64)
@@ -157,7 +158,9 @@ def test_heartbeat_rate_command_rate_and_signs_toward_target(make_rig):
     assert len(hbs) >= 3 and 0.8 < sum(intervals) / len(intervals) < 1.2, intervals
     cmds = rig.pitchyaw_from_us(since=t_end - 2.0)
     assert 30 <= len(cmds) <= 50, len(cmds)  # 20 Hz over 2 s, with tolerance
-    first = rig.pitchyaw_from_us()[0][1]
+    very_first = rig.pitchyaw_from_us()[0][1]
+    assert (very_first.yaw_rate, very_first.pitch_rate) == (0.0, 0.0)  # a started controller: zeros first
+    first = next(m for _, m in rig.pitchyaw_from_us() if m.yaw_rate != 0.0)
     assert first.yaw_rate > 0 and first.pitch_rate < 0  # target right and below -> turn right and down
     assert all(math.isnan(m.pitch) and math.isnan(m.yaw) for _, m in cmds)
     pitch, yaw = rig.sim.attitude()
@@ -184,7 +187,8 @@ def test_px4_denies_before_configure_then_control_is_taken_and_released(make_rig
         ack = other.recv_match(type="COMMAND_ACK", blocking=True, timeout=2.0)
         assert ack.result == mavlink.MAV_RESULT_DENIED
         for _ in range(5):
-            other.mav.gimbal_manager_set_pitchyaw_send(1, 1, 0, 0, math.nan, math.nan, 0.0, 0.5)
+            other.mav.gimbal_manager_set_attitude_send(1, 1, 0, 0, [math.nan] * 4, math.nan, 0.0, 0.5)
+            other.mav.gimbal_manager_set_pitchyaw_send(1, 1, 0, 0, math.nan, math.nan, 0.0, 0.5)  # ignored
             time.sleep(0.02)
         time.sleep(0.1)
         assert sim.attitude() == (0.0, 0.0) and sim.ignored_pitchyaw >= 5
@@ -318,7 +322,8 @@ def test_vehicle_yaw_mode_turns_the_vehicle_in_guided(make_rig):
     time.sleep(1.5)
     sp = [m for _, m in rig.sim.messages("SET_POSITION_TARGET_LOCAL_NED") if m.get_srcComponent() == 191]
     assert sp and all(m.type_mask == 1479 and m.coordinate_frame == mavlink.MAV_FRAME_BODY_NED for m in sp)
-    assert sp[0].yaw_rate > 0
+    assert sp[0].yaw_rate == 0.0  # a started controller: zeros first
+    assert max(m.yaw_rate for m in sp) > 0
     assert math.degrees(rig.sim.vehicle_yaw) > 6.0  # the vehicle turned toward the target...
     assert rig.sim.attitude()[1] == 0.0  # ...while the gimbal's yaw stayed put
 
@@ -378,7 +383,7 @@ def test_crash_in_the_loop_still_sends_zero_rates():
     sim = FakeAutopilot(SimSettings()).start()
     records: queue.Queue = queue.Queue()
     loop = ControlLoop(
-        ControlSettings(enabled=True, camera=CameraModelSettings(hfov_deg=HFOV)),
+        ControlSettings(enabled=True, mode="gimbal_rate", camera=CameraModelSettings(hfov_deg=HFOV)),
         MavlinkSettings(connection=sim.address),
         records,
         queue.Queue(),

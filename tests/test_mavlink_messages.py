@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from flycamd.control.geometry import quaternion_to_euler
 from flycamd.control.settings import MavlinkSettings
 from flycamd.mavlink import connect, mavlink
 from flycamd.mavlink.gcs import STOP_TRACKING, TRACK_POINT, TRACK_RECTANGLE, parse_track_command
@@ -68,8 +69,15 @@ def test_gimbal_rates_have_nan_angles(endpoint):
 def test_px4_profile_device_id_and_configure(endpoint):
     rx, make = endpoint
     link = make(profile="px4", source_system=1, source_component=191)
-    link.send_gimbal_rates(0.0, 0.0)
-    assert recv(rx, "GIMBAL_MANAGER_SET_PITCHYAW").gimbal_device_id == 0
+    link.send_gimbal_rates(0.1, -0.2)  # PX4 ignores SET_PITCHYAW: SET_ATTITUDE with a NaN quaternion
+    m = recv(rx, "GIMBAL_MANAGER_SET_ATTITUDE")
+    assert m.gimbal_device_id == 0 and all(math.isnan(v) for v in m.q)
+    assert (m.angular_velocity_y, m.angular_velocity_z) == pytest.approx((0.1, -0.2))
+    link.send_gimbal_angles(-0.3, 0.4)
+    m = recv(rx, "GIMBAL_MANAGER_SET_ATTITUDE")
+    _, pitch, yaw = quaternion_to_euler(tuple(m.q))
+    assert (pitch, yaw) == pytest.approx((-0.3, 0.4), abs=1e-6)
+    assert math.isnan(m.angular_velocity_y) and math.isnan(m.angular_velocity_z)
     link.configure(take=True)
     c = recv(rx, "COMMAND_LONG")
     assert c.command == mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE

@@ -5,7 +5,12 @@ at 1 Hz as an ArduPilot or PX4 vehicle, answers commands with COMMAND_ACK follow
 profile's rules (see flycamd.mavlink.profiles), integrates commanded gimbal rates / angles into a
 simulated attitude (rate and acceleration limits, a command delay, pitch/yaw range) and reports it with
 GIMBAL_DEVICE_ATTITUDE_STATUS, GIMBAL_MANAGER_STATUS (who has primary control) and ATTITUDE (vehicle
-yaw, integrated from SET_POSITION_TARGET_LOCAL_NED yaw rates while GUIDED / OFFBOARD).
+yaw, integrated from SET_POSITION_TARGET_LOCAL_NED yaw rates while GUIDED / OFFBOARD), and answers
+MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION with its pitch / yaw range.
+
+With `profile="px4"` it behaves as PX4 SITL was measured to: GIMBAL_MANAGER_SET_PITCHYAW is ignored,
+GIMBAL_MANAGER_SET_ATTITUDE (quaternion, or NaN quaternion + angular velocity) is obeyed, and a rate
+target stops by itself `PX4_RATE_TIMEOUT_S` after the last setpoint (the angle is held).
 
 Extra `attitude_out` connections (e.g. `udpout:127.0.0.1:PORT`, for the virtual camera) receive
 GIMBAL_DEVICE_ATTITUDE_STATUS and ATTITUDE at `camera_rate_hz`, whatever the link asked for.
@@ -35,6 +40,7 @@ logger = logging.getLogger(__name__)
 
 VEHICLE_SETPOINT_TIMEOUT_S = 3.0  # ArduPilot GUIDED stops a velocity / yaw-rate setpoint after 3 s
 _PX4_MAIN_MODE_POSCTL = 3
+PX4_RATE_TIMEOUT_S = 2.0
 
 
 @dataclass
@@ -96,6 +102,8 @@ class FakeAutopilot:
         self.ignored_pitchyaw = 0
         self._pending: deque[tuple[float, Any]] = deque()
         self._vehicle_setpoint_t = -math.inf
+        self._rate_setpoint_t = -math.inf
+        self._info_due = False
         self._yaw_goal: float | None = None  # CONDITION_YAW target
         self._yaw_goal_rate = 0.0
         self._intervals = {
@@ -209,7 +217,12 @@ class FakeAutopilot:
     def _handle(self, msg: Any, now: float, link: Any) -> None:
         kind = msg.get_type()
         if kind == "GIMBAL_MANAGER_SET_PITCHYAW":
-            if msg.target_system in (0, self.s.sysid):
+            if self.profile.gimbal_message != "set_pitchyaw":
+                self.ignored_pitchyaw += 1  # PX4 does not handle this message at all
+            elif msg.target_system in (0, self.s.sysid):
+                self._pending.append((now + self.s.delay_s, msg))
+        elif kind == "GIMBAL_MANAGER_SET_ATTITUDE":
+            if self.profile.gimbal_message == "set_attitude" and msg.target_system in (0, self.s.sysid):
                 self._pending.append((now + self.s.delay_s, msg))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             if self.guided and msg.coordinate_frame == mavlink.MAV_FRAME_BODY_NED and msg.type_mask == 1479:
@@ -259,6 +272,11 @@ class FakeAutopilot:
                     if msg_id == mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS:
                         self._intervals[mavlink.MAVLINK_MSG_ID_ATTITUDE] = interval_us / 1e6
                 return mavlink.MAV_RESULT_ACCEPTED
+            if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+                if int(msg.param1) != mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION:
+                    return mavlink.MAV_RESULT_UNSUPPORTED
+                self._info_due = True
+                return mavlink.MAV_RESULT_ACCEPTED
             if cmd == mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
                 if not self._controller_allowed(sender):
                     return mavlink.MAV_RESULT_DENIED
@@ -282,8 +300,26 @@ class FakeAutopilot:
                 self.vehicle_yaw_rate = msg.yaw_rate
                 self._yaw_goal = None
                 self._vehicle_setpoint_t = now
+            elif msg.get_type() == "GIMBAL_MANAGER_SET_ATTITUDE":
+                self._apply_attitude(msg, now)
             else:
                 self._apply_pitchyaw(msg)
+
+    def _apply_attitude(self, msg: Any, now: float) -> None:
+        """PX4: a finite quaternion is an angle target; a NaN one with angular velocity a rate target."""
+        if not self._controller_allowed((msg.get_srcSystem(), msg.get_srcComponent())):
+            self.ignored_pitchyaw += 1
+            return
+        if all(math.isfinite(v) for v in msg.q):
+            from flycamd.control.geometry import quaternion_to_euler
+
+            _, pitch, yaw = quaternion_to_euler(tuple(msg.q))
+            self.mode, self.target = "angle", (pitch, yaw)
+        elif math.isfinite(msg.angular_velocity_y) and math.isfinite(msg.angular_velocity_z):
+            self.mode, self.target = "rate", (msg.angular_velocity_y, msg.angular_velocity_z)
+            self._rate_setpoint_t = now
+        else:
+            self.ignored_pitchyaw += 1
 
     def _apply_pitchyaw(self, msg: Any) -> None:
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -317,6 +353,12 @@ class FakeAutopilot:
     def _integrate(self, dt: float) -> None:
         s = self.s
         max_rate, max_step = math.radians(s.max_rate_deg_s), math.radians(s.max_accel_deg_s2) * dt
+        if (
+            self.mode == "rate"
+            and self.profile.rate_timeout_s is not None
+            and time.monotonic() - self._rate_setpoint_t > self.profile.rate_timeout_s
+        ):
+            self.mode = None  # PX4: a rate target times out, the angle is held
         if self.mode == "rate":
             want = self.target
         elif self.mode == "angle":
@@ -377,6 +419,13 @@ class FakeAutopilot:
             if self._due("mgr", self._intervals[mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS], now):
                 self.conn.mav.gimbal_manager_status_send(
                     boot_ms, 0, self.profile.gimbal_device_id or 1, primary[0], primary[1], 0, 0
+                )
+            if self._info_due:
+                self._info_due = False
+                lo, hi = (math.radians(v) for v in self.s.pitch_range_deg)
+                ylo, yhi = (math.radians(v) for v in self.s.yaw_range_deg)
+                self.conn.mav.gimbal_manager_information_send(
+                    boot_ms, 0, self.profile.gimbal_device_id or 1, 0.0, 0.0, lo, hi, ylo, yhi
                 )
             if self.outs and self._due("cam", 1.0 / self.s.camera_rate_hz, now):
                 for out in self.outs:
