@@ -143,6 +143,8 @@ def load(cls: type, text: str, source: str = "<config>") -> Any:
         mark = exc.problem_mark
         where = f"{source}:{mark.line + 1}" if mark else source
         raise ConfigError(f"{where}: invalid YAML: {exc.problem}") from exc
+    except yaml.YAMLError as exc:  # e.g. a ReaderError for a control character (found by hypothesis)
+        raise ConfigError(f"{source}: invalid YAML: {' '.join(str(exc).split())}") from exc
     return _build(cls, root, source, "")
 
 
@@ -153,6 +155,8 @@ def load_file(cls: type, path: str | Path) -> Any:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: cannot read config: not UTF-8 text (byte {exc.start})") from exc
     return load(cls, text, str(path))
 
 
