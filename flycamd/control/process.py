@@ -39,6 +39,7 @@ MAX_RECORDS_PER_TICK = 256
 CONFIGURE_RETRY_S = 1.0
 EXIT_ZERO_REPEATS = 3  # zero-rate commands sent on exit (UDP may drop one)
 STOP_POLL_S = 0.02  # the loop notices a SIGTERM flag within this time even mid-period
+LIMITS_WAIT_S = 3.0  # angle commands wait this long for the mount's limits, then use the configured ones
 
 TRACKING_FLAGS = {
     ControlState.TRACKING: mavlink.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
@@ -74,6 +75,7 @@ class ControlLoop:
         self._last_record: TrackRecord | None = None
         self._reported = 0  # controller transitions already announced (of Controller.n_transitions)
         self._limits_seen: object = None  # the mount limits last given to the controller
+        self._limits_deadline = math.inf  # until then, no angle command without the mount's limits
         self._commanded_from: int | None = None  # frame_index of the newest record behind a command
 
     # --- called from the link's receiver thread -------------------------------------------------------
@@ -97,6 +99,7 @@ class ControlLoop:
         status_rate = self.link.settings.tracking_status_rate_hz
         self.link.want_control = True
         self.link.on_link_up = self._on_link_up
+        self._limits_deadline = time.monotonic() + LIMITS_WAIT_S
         self.link.start()
         self._send(self._zero())  # a (re)started controller: zero rates before anything else
         self.link.send_heartbeat()
@@ -207,6 +210,12 @@ class ControlLoop:
             metrics.FRAME_TO_COMMAND.observe(max(0.0, now - good.capture_ts))
 
     def _send(self, cmd: Command) -> None:
+        if cmd.kind is CommandKind.ANGLES and self._limits_seen is None:
+            if time.monotonic() < self._limits_deadline:
+                cmd = Command.zero(cmd.state)  # hold until the mount's limits are known
+            elif self._limits_deadline != -math.inf:
+                self._limits_deadline = -math.inf
+                logger.warning("no GIMBAL_MANAGER_INFORMATION: using the configured gimbal limits")
         self.last_command = cmd
         if cmd.kind is CommandKind.NONE:
             return
