@@ -116,10 +116,18 @@ def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(px4):
         stop_daemon(daemon, signal.SIGTERM)
 
 
-def test_angle_mode_sigkill_of_the_whole_daemon_leaves_the_gimbal_still(px4):
+def test_angle_mode_sigkill_of_control_then_of_the_whole_daemon_leaves_the_gimbal_still(px4):
     mon = px4["monitor"]
-    daemon, _ = _run(px4, "gimbal_angle")
+    daemon, _ = _run(px4, "gimbal_angle", supervisor={"restart_backoff_s": 3.0})
     try:
+        t_kill = time.monotonic()
+        os.kill(control_pid(daemon), signal.SIGKILL)
+        time.sleep(2.5)
+        after = mon.motion(t_kill + 0.3, t_kill + 2.5)
+        figure("px4 gimbal_angle SIGKILL control: motion 0.3-2.5 s after", after, "deg")
+        assert after < 0.5
+        control_pid(daemon)  # the restarted controller
+        time.sleep(1.5)
         pids = {c["pid"] for c in daemon.health()["children"].values() if c["pid"]}
         t_kill = time.monotonic()
         os.kill(daemon.proc.pid, signal.SIGKILL)

@@ -242,11 +242,8 @@ class Link:
                     self._handle(msg, now)
                 except Exception:  # one bad message must not kill the link
                     logger.warning("error handling %s", msg.get_type(), exc_info=logger.isEnabledFor(10))
-            if (
-                self.update_link_state(now)
-                and self.mount_limits is None
-                and now - self._info_asked > INFO_RETRY_S
-            ):
+            self.update_link_state(now)
+            if self.mount_limits is None and now - self._info_asked > INFO_RETRY_S:  # before link up too
                 self._info_asked = now
                 self.request_gimbal_information()
 
