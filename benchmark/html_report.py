@@ -52,6 +52,8 @@ STATE_COLOURS = {"TP": "#c7e9c0", "FPd": "#fdd49e", "FN": "#fcbba1", "FPa": "#da
 STATE_NAMES = {"TP": "tracked (TP)", "FPd": "box off target (FPd)", "FN": "lost (FN)",
                "FPa": "box while absent (FPa)", "TN": "absent, no box (TN)", "init": "initialised",
                "": "not scored"}
+# The daemon's own state (pipeline / realtime protocols) as a strip under the timeline.
+DAEMON_STATE_COLOURS = {"tracking": "#31a354", "lost": "#de2d26", "searching": "#969696"}
 THUMB_WIDTH = 200
 N_THUMBS = 3
 
@@ -361,6 +363,17 @@ def svg_timeline(view: RunView, t_iou: float, width: int = 900, height: int = 64
         a, b = view.worst
         parts.append(f'<rect x="{left + a * fw:.2f}" y="{top}" width="{(b - a + 1) * fw:.2f}" '
                      f'height="{plot_h}" fill="none" stroke="#d62728" stroke-width="1.5"/>')
+    states = view.trajectory.states
+    if states and len(states) == n:
+        start = 0
+        for i in range(1, n + 1):
+            if i == n or states[i] != states[start]:
+                state = str(states[start] or "")
+                colour = DAEMON_STATE_COLOURS.get(state, "#ffffff")
+                parts.append(f'<rect x="{left + start * fw:.2f}" y="{height - 4}" '
+                             f'width="{(i - start) * fw:.2f}" height="4" fill="{colour}"><title>frames '
+                             f'{start + 1}-{i}: daemon state {_esc(state)}</title></rect>')
+                start = i
     parts.append("</svg>")
     return "".join(parts)
 
@@ -696,6 +709,8 @@ def render(out_dir: Path, doc: Mapping[str, Any], views: Sequence[RunView],
     clip_rows = report.summary_by_clip(rows)
     legend = "".join(f'<span style="background:{c}">{_esc(STATE_NAMES[s])}</span>'
                      for s, c in STATE_COLOURS.items())
+    daemon = "".join(f'<span style="background:{c};color:#fff">{_esc(s)}</span>'
+                     for s, c in DAEMON_STATE_COLOURS.items())
     v = meta.get("versions", {})
     info = (f"{len(views)} runs on {len(meta['clips'])} clip(s); protocol {meta['protocol']['name']}; "
             f"T_iou {t_iou}, T_dist {meta['thresholds']['t_dist']}; flycamd {v.get('flycamd')}, "
@@ -721,7 +736,8 @@ def render(out_dir: Path, doc: Mapping[str, Any], views: Sequence[RunView],
         f"<h2 id='curves'>Curves (mean over runs)</h2>{curves}",
         f"<h2 id='tags'>Breakdowns by tag</h2>{_tag_sections(rows, clip_tags)}",
         f"<h2 id='runs'>Runs</h2><p class='legend'>tracker state: {legend} · line: IoU with the ground "
-        f"truth (dashed: T_iou {t_iou}) · red outline: worst span</p>",
+        f"truth (dashed: T_iou {t_iou}) · red outline: worst span · bottom strip (pipeline and realtime "
+        f"protocols): the daemon's state, {daemon}</p>",
         "".join(_run_section(view, t_iou, thumbs, out_dir) for view in views),
         f"<script>{JS}</script></body></html>\n",
     ])

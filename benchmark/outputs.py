@@ -198,7 +198,8 @@ def write_trajectories(out_dir: Path, result: BenchmarkResult) -> None:
     for record, job in zip(result.records, result.jobs, strict=True):
         rows = record["trajectory"]
         columns = TRAJECTORY_COLUMNS + (("state", "event") if rows and len(rows[0]) == 12 else ())
-        fileio.write_atomic(folder / f"{job.stem}.csv", csv_text(columns, rows))
+        # A cached re-run rewrites nothing: unchanged files are left alone (no fsync of each).
+        fileio.write_atomic_if_changed(folder / f"{job.stem}.csv", csv_text(columns, rows))
 
 
 def mean_curves(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:

@@ -31,3 +31,16 @@ def write_atomic(path: str | Path, data: str | bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_atomic_if_changed(path: str | Path, data: str | bytes) -> bool:
+    """`write_atomic` unless the file already holds exactly `data` (no write, no fsync); True if written."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(len(raw) + 1) == raw:
+                return False
+    except OSError:
+        pass
+    write_atomic(path, raw)
+    return True
