@@ -69,7 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trackers", default="kcf")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--res", default="native")
+    parser.add_argument("--baseline", metavar="SRC",
+                        help="also time the same commands with this source tree first on PYTHONPATH (e.g. an "
+                             "older checkout: git archive COMMIT | tar -x -C SRC), before this tree")
     args = parser.parse_args(argv)
+    if args.baseline:
+        base_env = {**os.environ, "PYTHONPATH": os.path.abspath(args.baseline)}
+        with tempfile.TemporaryDirectory(prefix="flycamd-bench-overhead-base-") as tmp:
+            base_first, _ = _run(_command(args.inputs, Path(tmp) / "warm", args), base_env)
+            base_cached, _ = _run(_command(args.inputs, Path(tmp) / "warm", args), base_env)
+            base_updates, base_frames = _updates(Path(tmp) / "warm")
     with tempfile.TemporaryDirectory(prefix="flycamd-bench-overhead-") as tmp:
         env = {**os.environ, "FLYCAMD_CACHE_DIR": str(Path(tmp) / "facts")}
         cold_s, _ = _run(_command(args.inputs, Path(tmp) / "cold", args), env)
@@ -87,6 +96,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:26s}: {wall:6.2f} s = {decodes} x decoding + updates + {rest:5.2f} s "
               f"({rest / frames * 1000:.2f} ms per replayed frame)")
     print(f"{'cached re-run':26s}: {cached_s:6.2f} s")
+    if args.baseline:
+        rest = base_first - 2 * decode_s - base_updates  # the baseline decodes to count frames, then again
+        print(f"baseline {args.baseline}: first run {base_first:.2f} s = 2 x decoding + updates "
+              f"({base_updates:.2f} s) + {rest:.2f} s ({rest / base_frames * 1000:.2f} ms/replayed frame); "
+              f"cached re-run {base_cached:.2f} s")
+        print(f"this tree / baseline: first run (facts unknown) {cold_s / base_first:.3f}, "
+              f"cached re-run {cached_s / base_cached:.3f}")
     print(f"breakdown printed by the command (facts known): {_line(warm_out, 'time:')}")
     if n_res > 1:
         print("(several --res: decoding is counted once per clip; resizing is part of the rest)")
