@@ -80,7 +80,7 @@ def connect(scheduler: str):
             cluster.close()
         return
     try:
-        client = distributed.Client(value, timeout="10s")
+        client = distributed.Client(value, timeout="5s")
     except (OSError, TimeoutError) as exc:
         raise FlycamError(f"--scheduler {value}: cannot reach the dask scheduler: {exc}") from None
     with client:

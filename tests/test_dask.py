@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +161,12 @@ def test_cli_scheduler_local_gives_the_local_results(tmp_path):
     bad = bench("--scheduler", "dask://nowhere", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "--scheduler 'dask://nowhere': expected local:N" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    gone = bench("--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "gone"))
+    assert gone.returncode == 2 and f"--scheduler tcp://127.0.0.1:{port}: cannot reach" in gone.stderr
+    assert len(gone.stderr.strip().splitlines()) == 1
 
 
 def test_a_worker_decodes_the_frames_it_lacks(tmp_path):
