@@ -51,7 +51,7 @@ reinit:
   # latency compensation: at most this many frames are fast-forwarded after initialising on the detection's frame; beyond, init on the newest frame (>= 0; <= 1024)
   max_catchup_frames: 12
   # every this many seconds the detector checks the tracked box (0: never) (>= 0.0; <= 3600)
-  verify_interval_s: 0.3
+  verify_interval_s: 0.6
   # a check disagrees when the best detection's IoU with the track is below this (>= 0.0; <= 1.0)
   verify_iou: 0.1
   # consecutive disagreeing checks before re-initialising (or, with no detection at all, declaring the target lost) (>= 1; <= 100)

@@ -145,7 +145,7 @@ class ReinitSettings:
         max=1024,
     )
     verify_interval_s: float = opt(
-        0.3, "every this many seconds the detector checks the tracked box (0: never)", min=0.0, max=3600
+        0.6, "every this many seconds the detector checks the tracked box (0: never)", min=0.0, max=3600
     )
     verify_iou: float = opt(
         0.1, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
