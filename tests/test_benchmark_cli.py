@@ -100,3 +100,24 @@ def test_real_tld_clip_two_resolutions(data_dir, tmp_path, capsys):
     out_text = capsys.readouterr().out
     # summaries group runs by the --res entry: the native 320 px run is in 'native', the other in '160'
     assert "| kcf | native |" in out_text and "| kcf | 160 |" in out_text
+
+
+def test_pipeline_protocol_from_the_command_line(data_dir, models_dir, tmp_path, capsys):
+    """The default config's tracker on a real clip: state / event columns, the coverage summary."""
+    out = tmp_path / "out"
+    clip = data_dir / "tld" / "03_pedestrian1"
+    assert main(["benchmark", str(clip), "--protocol", "pipeline", "--cost", "tracker=6ms,detector=30ms",
+                 "--param", "reinit.verify_interval_s=0.5", "--out", str(out), "--jobs", "1",
+                 "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "| 03_pedestrian1 | 320 | nano | pipeline |" in printed  # the summary_coverage table
+    (traj,) = (out / "trajectories").glob("*.csv")
+    rows = list(csv.DictReader(traj.open()))
+    assert rows[0]["state"] == "tracking" and rows[0]["event"] == "init:select"
+    assert any(r["event"].startswith("verify:") for r in rows)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("reinit:\n  verify_interval_s: -1\n")
+    line = _error_line(capsys, [str(clip), "--protocol", "pipeline", "--config", str(bad), "--out", str(out)])
+    assert "bad.yaml:2" in line and "verify_interval_s" in line
+    assert "--cost" in _error_line(capsys, [str(clip), "--protocol", "pipeline", "--cost", "fast"])
+    assert "--protocol pipeline" in _error_line(capsys, [str(clip), "--config", str(bad)])
