@@ -247,3 +247,41 @@ def test_motion_of_px4_and_vehicle_yaw_messages():
     stream, zero, moving = motion_of(sp)
     assert (stream, moving, zero.yaw_rate, zero.type_mask) == ("vehicle_yaw", True, 0.0, 1479)
     assert motion_of(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)) is None
+
+
+# --- link re-establishment -------------------------------------------------------------------------------
+def test_link_coming_back_gets_zero_rates_when_not_tracking():
+    from flycamd.control.process import ControlLoop
+    from flycamd.sim.autopilot import FakeAutopilot, SimSettings
+
+    sim = FakeAutopilot(SimSettings()).start()
+    port = sim.port
+    stop = threading.Event()
+    loop = ControlLoop(
+        ControlSettings(enabled=True, mode="gimbal_rate"),
+        MavlinkSettings(connection=sim.address, link_timeout_s=1.0),
+        queue.Queue(),  # no track records: the controller is idle
+        queue.Queue(),
+        stop,
+    )
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        assert loop.link.wait_link_up(5.0)
+        sim.stop()
+        end = time.monotonic() + 5.0
+        while loop.link.link_up and time.monotonic() < end:
+            time.sleep(0.05)
+        assert not loop.link.link_up
+        sim = FakeAutopilot(SimSettings(listen=f"udpin:127.0.0.1:{port}")).start()
+        end = time.monotonic() + 5.0
+        while not loop.link.link_up and time.monotonic() < end:
+            time.sleep(0.05)
+        assert loop.link.link_up
+        time.sleep(0.3)
+        ours = [m for _, m in sim.messages("GIMBAL_MANAGER_SET_PITCHYAW") if m.get_srcComponent() == 191]
+        assert ours and all(m.yaw_rate == 0.0 and m.pitch_rate == 0.0 for m in ours)
+    finally:
+        stop.set()
+        thread.join(5.0)
+        sim.stop()

@@ -41,7 +41,7 @@ NAN = float("nan")
 BODY_NED_YAW_RATE_MASK = 1479  # use vx, vy, vz (all 0) and yaw_rate; ignore position, accel, yaw
 RESULT_NAMES = {v.name: k for k, v in mavlink.enums["MAV_RESULT"].items()}
 _COMMAND_MSGS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
-INFO_RETRY_S = 1.0  # GIMBAL_MANAGER_INFORMATION is asked for again until it arrives
+INFO_RETRY_S = 0.25  # GIMBAL_MANAGER_INFORMATION is asked for again until it arrives (angles wait)
 
 
 def result_name(result: int) -> str:
