@@ -193,9 +193,13 @@ def has_images(folder: Path) -> bool:
 
 
 def image_size(images: Sequence[Path]) -> tuple[int, int]:
-    """(width, height) of the first image."""
-    first = read_image(images[0])
-    return first.shape[1], first.shape[0]
+    """(width, height) of the first image (remembered across runs while the file is unchanged)."""
+    def compute() -> list[int]:
+        first = read_image(images[0])
+        return [first.shape[1], first.shape[0]]
+
+    width, height = facts.fact("image_size", images[0], compute)
+    return int(width), int(height)
 
 
 # --- annotation text ----------------------------------------------------------------------------
