@@ -109,8 +109,12 @@ def test_cluster_run_equals_local_run_and_shares_its_cache(cluster, tmp_path):
 def test_a_run_that_raises_is_reported_and_the_others_finish(cluster, plugins, tmp_path):
     config = BenchmarkConfig(trackers=["kcf", "test-broken"], out_dir=tmp_path, scheduler=cluster,
                              tracker_params={"test-broken": {"planner_pid": os.getpid()}})
-    result = run_benchmark(_clips(), config)
+    seen = []
+    result = run_benchmark(_clips(), config, progress=lambda *call: seen.append(call))
     assert [(r["clip"], r["tracker"]) for r in result.records] == [("syn5", "kcf"), ("syn6", "kcf")]
+    # The progress bar counts every run, failed ones marked, up to 4 of 4.
+    assert [s[:2] for s in seen] == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]
+    assert sum("FAILED" in label for _, _, label in seen) == 2
     assert [(job.clip.name, job.tracker) for job, _ in result.failures] == [
         ("syn5", "test-broken"), ("syn6", "test-broken")]
     assert all("RuntimeError: broken on purpose" in reason for _, reason in result.failures)
