@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import queue
 import signal
 import threading
@@ -35,7 +34,6 @@ from flycamd.daemon.process import MP
 from flycamd.daemon.recordsink import RecordSink
 from flycamd.daemon.ring import (
     FRAMES_READ,
-    LAST_TRACK_NS,
     LOSSLESS,
     RESUME,
     SOURCE_STATE,
@@ -46,6 +44,7 @@ from flycamd.daemon.ring import (
 )
 from flycamd.daemon.sdnotify import Notifier
 from flycamd.daemon.settings import DaemonConfig
+from flycamd.daemon.status import StatusView
 from flycamd.daemon.tracker import LAST_BOX_MAILBOX
 from flycamd.daemon.watchdog import WatchdogFeeder
 from flycamd.errors import FlycamError
@@ -56,7 +55,6 @@ logger = logging.getLogger(__name__)
 EXIT_OK, EXIT_FAILED = 0, 1
 RECORDS_QUEUE_SIZE = 256
 SELECTIONS_QUEUE_SIZE = 8
-STATE_NAMES = {0: "searching", 1: "tracking", 2: "lost"}
 
 
 @dataclass
@@ -151,6 +149,7 @@ class Supervisor:
         self.exit_code = EXIT_OK
         self._log_level = logging.getLogger().getEffectiveLevel()
         self._carry: dict[str, Any] = {"frames_read": 0, "tracked": 0, "resume": False, "last_box": None}
+        self.status = StatusView(self)
 
     # --- signals (handlers only set flags: nothing that takes a lock) --------------------------------
     def _install_signals(self) -> None:
@@ -165,57 +164,10 @@ class Supervisor:
         signal.signal(signal.SIGHUP, on_hup)
 
     # --- health --------------------------------------------------------------------------------------
-    def _source_state(self) -> str:
-        ring = self.ring
-        return SourceState.NAMES.get(int(ring.meta[SOURCE_STATE]), "?") if ring else "starting"
-
-    def health(self) -> dict[str, Any]:
-        """Body of /healthz: the supervisor is alive; children, state and counters."""
-        ring = self.ring
-        return {
-            "status": "alive",
-            "pid": os.getpid(),
-            "phase": self._status,
-            "tracker": self.cfg.tracker.name,
-            "detector": self.cfg.detector.name,
-            "source": self.cfg.source.spec,
-            "source_state": self._source_state(),
-            "state": STATE_NAMES.get(int(ring.meta[TRACK_STATE]), "?") if ring else None,
-            "frames_tracked": int(ring.meta[TRACKED]) if ring else 0,
-            "children": self.children.summary() if self.children else {},
-            "watchdog_fed": self.watchdog.fed,
-        }
-
-    def ready(self) -> tuple[bool, dict[str, Any]]:
-        """Body of /readyz: ready iff frames are fresh and the pipeline is in a known state."""
-        ring = self.ring
-        if ring is None:
-            return False, {"ready": False, "reason": self._status, "source_state": "starting"}
-        source_state = self._source_state()
-        if int(ring.meta[SOURCE_STATE]) != SourceState.STREAMING:
-            return False, {"ready": False, "reason": f"source {source_state}", "source_state": source_state}
-        last_ns = int(ring.meta[LAST_TRACK_NS])
-        age_s = (time.monotonic_ns() - last_ns) / 1e9 if last_ns else None
-        if age_s is None or age_s > self.cfg.metrics.ready_stale_s:
-            return False, {
-                "ready": False,
-                "reason": "no fresh tracked frame",
-                "frame_age_s": age_s,
-                "source_state": source_state,
-            }
-        down = self.children.down() if self.children else []
-        if down:
-            return False, {
-                "ready": False,
-                "reason": f"restarting {', '.join(down)}",
-                "source_state": source_state,
-            }
-        return True, {
-            "ready": True,
-            "state": STATE_NAMES.get(int(ring.meta[TRACK_STATE]), "?"),
-            "frame_age_s": round(age_s, 4),
-            "source_state": source_state,
-        }
+    @property
+    def phase(self) -> str:
+        """starting / running / stopping / waiting for source: ..."""
+        return self._status
 
     def _start_http(self) -> None:
         if not self.cfg.metrics.enabled:
@@ -223,7 +175,8 @@ class Supervisor:
         from flycamd.daemon.health import HealthServer
 
         try:
-            self.http = HealthServer(self.cfg.metrics.host, self.cfg.metrics.port, self.health, self.ready)
+            m = self.cfg.metrics
+            self.http = HealthServer(m.host, m.port, self.status.health, self.status.ready)
         except OSError as exc:
             raise FlycamError(
                 f"metrics.port: cannot listen on {self.cfg.metrics.host}:{self.cfg.metrics.port}: "
