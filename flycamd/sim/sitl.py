@@ -65,7 +65,9 @@ def netns() -> Iterator[None]:
         if libc.unshare(CLONE_NEWNET) != 0:
             raise SitlUnavailable(f"unshare(CLONE_NEWNET) failed: {os.strerror(ctypes.get_errno())}")
         try:
-            subprocess.run(["ip", "link", "set", "lo", "up"], check=True, capture_output=True)
+            done = subprocess.run(["ip", "link", "set", "lo", "up"], capture_output=True, text=True)
+            if done.returncode != 0:
+                raise SitlUnavailable(f"cannot bring up loopback in the namespace: {done.stderr.strip()}")
             yield
         finally:
             libc.setns(old, CLONE_NEWNET)
