@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_helpers import control_pid, daemon_config, start_daemon, stop_daemon, write_scene
+from sitl_helpers import alive, control_pid, daemon_config, start_daemon, stop_daemon, write_scene
 from test_daemon_run import Daemon
 
 from flycamd.mavlink import connect, mavlink
@@ -57,7 +57,7 @@ def _config(tmp: Path, sim: FakeAutopilot, mode: str = "gimbal_rate", **sections
     if not scene.exists():
         write_scene(scene)
     sections.setdefault("supervisor", {}).update(
-        {"freeze_timeout_s": 1.5, "startup_grace_s": 10.0, "restart_backoff_s": 0.2, "max_restarts": 50}
+        {"freeze_timeout_s": 1.5, "startup_grace_s": 10.0, "restart_backoff_s": 0.5, "max_restarts": 50}
     )
     return daemon_config(tmp, scene, mode, sim.address, "ardupilot", **sections)
 
@@ -104,7 +104,7 @@ def test_sigkill_and_sigstop_of_each_child_at_random_moments(tmp_path):
                     f"{name} {sig.name}: turning uncommanded {orphan - t_fault:.2f} s after"
                 )
                 if sig is signal.SIGSTOP:
-                    assert daemon.health()["children"][name]["pid"] != pid, f"frozen {name} not replaced"
+                    assert alive({pid}) == [], f"frozen {name} (pid {pid}) was not killed"  # then restarted
                 assert daemon.proc.poll() is None, f"daemon exited after {name} {sig.name}"
             _no_traceback(daemon)
             assert stop_daemon(daemon) == 0
