@@ -84,8 +84,9 @@ def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector
         assert v.judge(None, 0.0, track, 0.1).action == KEEP
     assert v.judge(track, 0.9, track, 0.1).event == "verify:agree" and v.seen
     assert v.judge(None, 0.0, track, 0.1, track_distance=0.1).action == KEEP  # still looks like it
-    assert v.judge(None, 0.0, track, 0.1).action == KEEP
-    assert v.judge(None, 0.0, track, 0.1).action == LOSE
+    assert v.judge(None, 0.0, track, 0.1).action == KEEP  # appearance unknown: no evidence either
+    assert v.judge(None, 0.0, track, 0.1, track_distance=0.8).action == KEEP  # 1st miss on background
+    assert v.judge(None, 0.0, track, 0.1, track_distance=0.8).action == LOSE
     assert v.judge(None, 0.0, None, 0.1).event == "verify:stale"
 
 

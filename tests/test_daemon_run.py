@@ -438,7 +438,7 @@ def _run_once(
         ),
         ("source:\n  loop: 3\n", r"flycamd\.yaml:2: source\.loop: expected bool, got 3"),
         ("ring:\n  slots: 2\n", r"flycamd\.yaml:2: ring\.slots: must be >= 4, got 2"),
-        ("detector:\n  name: yolo\n", r"flycamd\.yaml:2: detector\.name: must be one of hog, yolox"),
+        ("detector:\n  name: yolo\n", r"flycamd\.yaml:2: detector\.name: must be one of auto, hog, yolox"),
         ("tracker:\n  name: nosuch\n", r"unknown tracker 'nosuch'; known trackers: "),
         (
             "tracker:\n  initial_box: [0.5, 0.5, 0.9, 0.1]\n",

@@ -59,11 +59,13 @@ def _feed(ring: FrameRing, frames, upto: int) -> None:  # noqa: ANN001
         ring.write(frames[ring.latest], time.monotonic())
 
 
-def _answer(loop: TrackerLoop, ring: FrameRing, purpose: int, frame_index: int, target: Box | None) -> None:
+def _answer(loop: TrackerLoop, ring: FrameRing, purpose: int, frame_index: int, target: Box | None,
+            track_distance: float = -1.0) -> None:
     rid = 1000 + frame_index + purpose
     loop.pending = (rid, purpose, time.monotonic())
     DetectionAnswer(
-        rid, purpose, frame_index, time.monotonic() - 0.2, 1 if target else 0, target, 0.9, 0.1
+        rid, purpose, frame_index, time.monotonic() - 0.2, 1 if target else 0, target, 0.9, 0.1,
+        track_distance,
     ).post(ring.mailbox(ANSWER_MAILBOX))
 
 
@@ -156,9 +158,9 @@ def test_verification_reinitialises_on_confident_disagreement_ignores_lookalikes
         _answer(loop, ring, VERIFY, i, beside(i))
         record = loop.step(0.5)
     assert record.state == TrackState.TRACKING and record.box.iou(beside(8)) > 0.999  # init on frame 8
-    for i in (9, 10):  # csrt reports no score: two checks without the target are an absence
-        _feed(ring, frames, i)
-        _answer(loop, ring, VERIFY, i, None)
+    for i in (9, 10):  # csrt reports no score: two checks without the target, on a box that no
+        _feed(ring, frames, i)  # longer looks like it (appearance distance 0.9), are an absence
+        _answer(loop, ring, VERIFY, i, None, track_distance=0.9)
         record = loop.step(0.5)
     assert record.state == TrackState.LOST and record.box is None
     request = DetectionRequest.take(ring.mailbox(REQUEST_MAILBOX))

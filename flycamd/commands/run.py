@@ -90,6 +90,13 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = effective_config(args)
     _set_log_level(cfg, args)
+    if not args.debug:  # the DNN trackers' OpenCV warnings would break one-line errors
+        import contextlib
+
+        import cv2
+
+        with contextlib.suppress(AttributeError):
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
     if not cfg.source.spec:
         raise FlycamError("no source: set source.spec in the config, or give --source SRC or --demo")
     reload = (lambda: effective_config(args)) if args.config else None

@@ -19,6 +19,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = load_file(DaemonConfig, args.config)
     from flycamd import trackers
 
-    trackers.get_spec(cfg.tracker.name)  # an unknown tracker name is a config error too
+    if cfg.tracker.name != "auto":  # auto: the measured default (flycamd.daemon.defaults)
+        trackers.get_spec(cfg.tracker.name)  # an unknown tracker name is a config error too
     print(f"{args.config}: OK")
     return 0

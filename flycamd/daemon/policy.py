@@ -161,7 +161,8 @@ class Verification:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
-            looks_like = 0.0 <= track_distance <= self.s.appearance_max_distance
+            # Unknown appearance (-1: nothing learnt, e.g. a restarted detector) is no evidence either.
+            looks_like = track_distance <= self.s.appearance_max_distance
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
