@@ -472,7 +472,9 @@ def test_run_errors_are_one_line(tmp_path, data_dir):
     models = tmp_path / "models" / "yolox_nano"
     models.mkdir(parents=True)
     (models / "yolox_nano.onnx").write_bytes(b"this is not an onnx model")
-    bad = write_config(tmp_path, "detector:\n  name: yolox\nmetrics:\n  port: 0\n", "bad.yaml")
+    # (tracker named: the default one's model files are not in that folder, which would add a warning)
+    bad = write_config(tmp_path, "tracker:\n  name: csrt\ndetector:\n  name: yolox\nmetrics:\n  port: 0\n",
+                       "bad.yaml")
     cases.append(
         (
             ["run", "--config", str(bad), "--source", clip],
