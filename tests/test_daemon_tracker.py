@@ -193,3 +193,29 @@ def test_the_initial_box_refers_to_frame_1_even_when_the_tracker_starts_later(cl
     # The same as a plain loop started on frame 1 with the (relative -> pixel round-tripped) box.
     assert record.box == _plain(frames, Box.from_relative(*box.to_relative(320, 240), 320, 240), 1, 20)
     assert record.box.iou(gt[20]) > 0.5
+
+
+def test_the_tracker_updates_on_its_own_copy_even_when_the_capture_laps_the_slot_under_it(clip, ring):
+    """A zero-copy ring view would be overwritten while the tracker works on it (the capture laps the
+    ring during a slow update or catch-up): the update must see the frame as it was read."""
+    frames, gt = clip
+    loop = TrackerLoop(_cfg(reinit__max_catchup_frames=8), ring, lambda r: None)
+    _feed(ring, frames, 3)
+    loop.step(0.5)
+    _feed(ring, frames, 10)
+    _answer(loop, ring, ACQUIRE, 4, gt[4])
+    assert loop.step(0.5).box == _plain(frames, gt[4], 4, 10)
+    _feed(ring, frames, 11)
+    process = loop.run.process
+    black = frames[0] * 0
+
+    def lapped_then_process(index, frame):  # noqa: ANN001, ANN202
+        for _ in range(ring.slots):  # the writer laps every slot, frame 11's included
+            ring.write(black, time.monotonic())
+        assert not ring.holds(11)
+        return process(index, frame)
+
+    loop.run.process = lapped_then_process
+    record = loop.step(0.5)
+    assert record.frame_index == 11
+    assert record.box == _plain(frames, gt[4], 4, 11)  # tracked on frame 11, not on the black overwrite
