@@ -142,6 +142,16 @@ def test_vehicle_yaw_only_in_guided(endpoint):
     assert (c.param1, c.param2, c.param3, c.param4) == pytest.approx((2.0, 20.0, -1.0, 1.0))
 
 
+def test_px4_streams_the_vehicle_yaw_setpoint_before_offboard(endpoint):
+    """PX4 switches to OFFBOARD only while setpoints already stream (and ignores them in other modes)."""
+    rx, make = endpoint
+    link = make(profile="px4")
+    link.vehicle_heartbeat = _heartbeat(3 << 16, mavlink.MAV_AUTOPILOT_PX4)  # POSCTL, not OFFBOARD
+    assert link.send_vehicle_yaw_rate(0.0)
+    m = recv(rx, "SET_POSITION_TARGET_LOCAL_NED")
+    assert (m.coordinate_frame, m.type_mask, m.target_component) == (mavlink.MAV_FRAME_BODY_NED, 1479, 1)
+
+
 def test_tracking_status_and_statustext(endpoint):
     rx, make = endpoint
     link = make()

@@ -1,10 +1,12 @@
 """The daemon against a real PX4 (PX4 SITL, SIH quadrotor, gimbal manager) with `mavlink.profile: px4`.
 
 One PX4 instance serves the module, in a network namespace of its own (MNT_TAU=0 so rates are applied
-as commanded; with the default 0.3 s PX4 applies about 1/16 of them). The daemon's relay takes the
+as commanded; with the default 0.3 s PX4 applies about 1/16 of them; COM_OBL_RC_ACT=5: Hold on
+offboard loss). The daemon's relay takes the
 onboard link (udpin 14540); the monitor reads GIMBAL_DEVICE_ATTITUDE_STATUS on the GCS link (14550).
-PX4 ignores GIMBAL_MANAGER_SET_PITCHYAW: these tests fail if the profile sent it. vehicle_yaw is not
-covered on PX4 (it needs OFFBOARD flight). Run with `-s` for the measured figures.
+PX4 ignores GIMBAL_MANAGER_SET_PITCHYAW: these tests fail if the profile sent it. The vehicle_yaw test
+flies (arm, AUTO.TAKEOFF, then OFFBOARD, which PX4 accepts only because the daemon's setpoint stream is
+already flowing); it runs last, as the copter is left in its failsafe. Run with `-s` for the figures.
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ def px4(tmp_path_factory):
         ns.__enter__()
     except SitlUnavailable as exc:
         pytest.skip(str(exc))
-    ap = start_px4(tmp / "px4", {"MNT_TAU": "0"})
+    # COM_OBL_RC_ACT=5: on offboard loss PX4 holds (its default fell back to RTL here, which yawed on).
+    ap = start_px4(tmp / "px4", {"MNT_TAU": "0", "COM_OBL_RC_ACT": "5"})
     try:
         mon = Monitor(PX4_GCS, servo=False)
         assert mon.wait_for(lambda: len(mon.gimbal()) > 5, 20.0), f"no gimbal attitude from PX4\n{ap.tail()}"
@@ -166,3 +169,93 @@ def test_angle_mode_commands_stay_continuous_across_the_yaw_seam(px4):
         _no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGKILL)
+
+
+def _px4_mode(mon) -> tuple[bool, int, int]:
+    """(armed, PX4 main mode, sub mode) from the newest HEARTBEAT."""
+    from flycamd.mavlink import mavlink
+
+    hb = mon.heartbeat
+    armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    return armed, (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+
+
+def _fly_offboard(mon, timeout_s: float = 60.0) -> float:
+    """Arm (once the health checks pass), AUTO.TAKEOFF (2.5 m), then OFFBOARD; seconds it took."""
+    from flycamd.mavlink import mavlink
+
+    t0 = time.monotonic()
+    deadline = t0 + timeout_s
+    while time.monotonic() < deadline and not _px4_mode(mon)[0]:
+        mon.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        mon.wait_for(lambda: _px4_mode(mon)[0], 1.0)
+    assert _px4_mode(mon)[0], "PX4 never armed"
+    mon.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    time.sleep(6.0)  # climb to 2.5 m
+    while time.monotonic() < deadline and _px4_mode(mon)[1] != 6:
+        mon.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)  # custom main mode 6 = OFFBOARD
+        mon.wait_for(lambda: _px4_mode(mon)[1] == 6, 1.0)
+    assert _px4_mode(mon)[1] == 6, f"PX4 refused OFFBOARD (mode {_px4_mode(mon)})"
+    return time.monotonic() - t0
+
+
+def _unwrap(samples):
+    out = [samples[0][1]]
+    for _, y in samples[1:]:
+        out.append(out[-1] + (y - out[-1] + 180.0) % 360.0 - 180.0)
+    return out
+
+
+def test_vehicle_yaw_in_offboard_flight_turns_toward_the_target_and_stops_when_control_dies(px4):
+    mon = px4["monitor"]
+    mon.set_pose(0.0, 0.0, px4=True)
+    mon.request_streams()
+    cfg = daemon_config(
+        px4["tmp"], px4["scene"], "vehicle_yaw", PX4_ONBOARD, "px4", supervisor={"restart_backoff_s": 4.0}
+    )
+    daemon = start_daemon(px4["tmp"], cfg)
+    try:
+        control_pid(daemon)  # the controller is up: its setpoint stream is what lets OFFBOARD in
+        time.sleep(1.0)
+        figure("px4 vehicle_yaw: arm + take-off + OFFBOARD", _fly_offboard(mon), "s")
+        yaw0 = mon.vehicle_yaw()[-1][1]
+        turned = mon.wait_for(lambda: (mon.vehicle_yaw()[-1][1] - yaw0 + 180.0) % 360.0 - 180.0 > 10.0, 20.0)
+        assert turned, f"the vehicle never turned right:\n{daemon.log()[-3000:]}"
+        pid = control_pid(daemon)
+        time.sleep(0.5)
+        t_kill = time.monotonic()
+        got = mon.vehicle_yaw(t_kill - 0.5, t_kill)
+        rate = ((got[-1][1] - got[0][1] + 180) % 360 - 180) / (got[-1][0] - got[0][0])
+        os.kill(pid, signal.SIGKILL)
+        modes = []  # (t, PX4 mode) while PX4 loses the setpoint stream
+        while time.monotonic() < t_kill + 2.5:
+            modes.append((time.monotonic(), _px4_mode(mon)))
+            time.sleep(0.02)
+        left = next((t - t_kill for t, m in modes if m[1] != 6), None)
+        after = mon.vehicle_yaw(t_kill, t_kill + 2.5)
+        unwrapped = _unwrap(after)
+        # The turn has stopped at the first 0.2 s window turning under 5 deg/s.
+        stopped = next(
+            t - t_kill
+            for (t, _), y, (t2, _), y2 in zip(after, unwrapped, after[2:], unwrapped[2:], strict=False)
+            if (y2 - y) / (t2 - t) < 5.0
+        )
+        late = [(t, y) for (t, _), y in zip(after, unwrapped, strict=True) if t >= t_kill + 1.0]
+        late_rate = abs(late[-1][1] - late[0][1]) / (late[-1][0] - late[0][0])
+        figure("px4 vehicle_yaw: yaw rate before the kill", rate, "deg/s")
+        figure("px4 vehicle_yaw SIGKILL control: turning < 5 deg/s after", stopped, "s")
+        figure("px4 vehicle_yaw SIGKILL control: yaw overshoot 0-1 s after", late[0][1] - unwrapped[0], "deg")
+        figure("px4 vehicle_yaw SIGKILL control: mean yaw rate 1.0-2.5 s after", late_rate, "deg/s")
+        figure(
+            "px4 vehicle_yaw SIGKILL control: PX4 left OFFBOARD after",
+            left if left is not None else "never",
+            "s",
+        )
+        figure("px4 vehicle_yaw SIGKILL control: PX4 (armed, main, sub mode) 2.5 s after", str(modes[-1][1]))
+        assert rate > 5.0
+        # PX4 flies the dead-man zero until its offboard-loss failsafe (COM_OBL_RC_ACT: Hold) takes over.
+        assert stopped < 1.5 and late_rate < 2.0, [round(y, 1) for y in unwrapped[::3]]
+        assert "zero vehicle yaw rate sent" in daemon.log()
+        _no_traceback(daemon)
+    finally:
+        stop_daemon(daemon, signal.SIGTERM)

@@ -501,8 +501,10 @@ class Link:
     def send_vehicle_yaw_rate(self, yaw_rate_rad_s: float, command_period_s: float = 0.05) -> bool:
         """Vehicle yaw rate, only while GUIDED / OFFBOARD: SET_POSITION_TARGET_LOCAL_NED (BODY_NED, zero
         velocity, type mask 1479) or MAV_CMD_CONDITION_YAW (a relative turn covering one command period,
-        at |rate|). Returns False when not sent."""
-        if not self.is_guided():
+        at |rate|). Returns False when not sent. PX4: the setpoint streams in every mode (it is what lets
+        the pilot switch to OFFBOARD; PX4 ignores it in other modes)."""
+        stream = self.profile.stream_setpoints_before_mode and self.settings.yaw_method != "condition_yaw"
+        if not stream and not self.is_guided():
             return False
         if self.settings.yaw_method == "condition_yaw":
             rate_deg_s = math.degrees(abs(yaw_rate_rad_s))

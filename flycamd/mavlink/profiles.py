@@ -15,6 +15,11 @@ PX4 (measured on PX4 SITL main 2026-03, SIH quadrotor, gimbal manager with MNT_M
   sysid / compid), else commands are denied / ignored;
 - rate targets time out by themselves (~2 s) and MNT_TAU (default 0.3 s) smooths rates heavily;
 - gimbal_device_id 0 addresses all gimbals (the default one).
+- vehicle yaw: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED with type mask 1479 (zero velocity =
+  hold position, yaw rate) is flown as commanded in OFFBOARD; PX4 switches to OFFBOARD only while such a
+  stream is already flowing, so the px4 profile streams it in every mode (PX4 ignores it outside
+  OFFBOARD); when the stream stops for COM_OF_LOSS_T (1 s) PX4 leaves OFFBOARD for its failsafe (RTL
+  in SITL without RC). The last setpoint holds until then: the relay's dead-man zero stops the turn.
 Both: guided/offboard mode (for vehicle yaw) is read from the HEARTBEAT's custom mode.
 """
 
@@ -48,6 +53,9 @@ class Profile:
     set_pitchyaw_flags: int  # flags of the gimbal message (0: yaw follows the vehicle)
     gimbal_message: str = "set_pitchyaw"  # "set_pitchyaw" (GIMBAL_MANAGER_SET_PITCHYAW) or "set_attitude"
     rate_timeout_s: float | None = None  # the autopilot stops a rate target by itself after this
+    # Vehicle yaw setpoints stream in any mode: PX4 enters OFFBOARD only while a setpoint stream (>2 Hz)
+    # is already flowing, and ignores setpoints outside OFFBOARD. ArduPilot: sent only while GUIDED.
+    stream_setpoints_before_mode: bool = False
 
     def is_guided(self, heartbeat: Any) -> bool:
         """True if the HEARTBEAT says the vehicle accepts external setpoints (GUIDED / OFFBOARD)."""
@@ -88,6 +96,7 @@ PROFILES = {
         set_pitchyaw_flags=0,
         gimbal_message="set_attitude",
         rate_timeout_s=2.0,
+        stream_setpoints_before_mode=True,
     ),
 }
 
