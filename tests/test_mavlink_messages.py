@@ -212,3 +212,24 @@ def test_a_connection_that_cannot_open_yet_is_retried():
         assert not link.send_heartbeat()
     finally:
         link.close()
+
+
+def test_px4_vehicle_yaw_keeps_streaming_a_zero_setpoint_while_idle(endpoint):
+    """Idle (no target yet, or a long loss) sends no gimbal command, but PX4's OFFBOARD needs the stream."""
+    from flycamd.control.controller import Command, CommandKind, ControlState
+    from flycamd.control.process import ControlLoop
+    from flycamd.control.settings import ControlSettings
+
+    rx, _ = endpoint
+    port = rx.port.getsockname()[1]
+    mav = MavlinkSettings(connection=f"udpout:127.0.0.1:{port}", target_system=1, profile="px4")
+    loop = ControlLoop(ControlSettings(mode="vehicle_yaw"), mav, None, None, None)
+    loop.link.open()
+    try:
+        loop.link.vehicle_heartbeat = _heartbeat(3 << 16, mavlink.MAV_AUTOPILOT_PX4)
+        loop._send(Command(CommandKind.NONE, ControlState.IDLE))
+        m = recv(rx, "SET_POSITION_TARGET_LOCAL_NED")
+        assert (m.type_mask, m.yaw_rate) == (1479, 0.0)
+        assert rx.recv_match(type="GIMBAL_MANAGER_SET_ATTITUDE", blocking=True, timeout=0.3) is None
+    finally:
+        loop.link.close()

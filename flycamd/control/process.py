@@ -218,6 +218,9 @@ class ControlLoop:
                 logger.warning("no GIMBAL_MANAGER_INFORMATION: using the configured gimbal limits")
         self.last_command = cmd
         if cmd.kind is CommandKind.NONE:
+            if self.cfg.mode == "vehicle_yaw" and self.link.profile.stream_setpoints_before_mode:
+                # PX4: a zero yaw rate (hold) keeps the setpoint stream that OFFBOARD needs, target or not.
+                self.link.send_vehicle_yaw_rate(0.0, 1.0 / self.cfg.command_rate_hz)
             return
         if cmd.kind is CommandKind.ANGLES:
             self.link.send_gimbal_angles(cmd.pitch_rad, cmd.yaw_rad)
