@@ -5,8 +5,8 @@ as commanded; with the default 0.3 s PX4 applies about 1/16 of them; COM_OBL_RC_
 offboard loss). The daemon's relay takes the
 onboard link (udpin 14540); the monitor reads GIMBAL_DEVICE_ATTITUDE_STATUS on the GCS link (14550).
 PX4 ignores GIMBAL_MANAGER_SET_PITCHYAW: these tests fail if the profile sent it. The vehicle_yaw test
-flies (arm, AUTO.TAKEOFF, then OFFBOARD, which PX4 accepts only because the daemon's setpoint stream is
-already flowing); it runs last, as the copter is left in its failsafe. Run with `-s` for the figures.
+flies (arm, AUTO.TAKEOFF, then OFFBOARD: refused before the daemon runs, accepted once its setpoint
+stream flows); it runs last, as the copter is left in its failsafe. Run with `-s` for the figures.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from sitl_helpers import (
 )
 
 from flycamd.control.geometry import quaternion_to_euler
+from flycamd.mavlink import mavlink
 from flycamd.sim.sitl import PX4_GCS, PX4_ONBOARD, Monitor, SitlUnavailable, netns, shared_dir, start_px4
 
 pytestmark = pytest.mark.skipif(
@@ -173,30 +174,32 @@ def test_angle_mode_commands_stay_continuous_across_the_yaw_seam(px4):
 
 def _px4_mode(mon) -> tuple[bool, int, int]:
     """(armed, PX4 main mode, sub mode) from the newest HEARTBEAT."""
-    from flycamd.mavlink import mavlink
-
     hb = mon.heartbeat
     armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     return armed, (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
 
 
-def _fly_offboard(mon, timeout_s: float = 60.0) -> float:
-    """Arm (once the health checks pass), AUTO.TAKEOFF (2.5 m), then OFFBOARD; seconds it took."""
-    from flycamd.mavlink import mavlink
-
+def _take_off(mon, timeout_s: float = 60.0) -> float:
+    """Arm (once the health checks pass), AUTO.TAKEOFF (2.5 m); seconds it took."""
     t0 = time.monotonic()
     deadline = t0 + timeout_s
+    assert mon.wait_for(lambda: mon.heartbeat is not None, 10.0), "no HEARTBEAT from PX4"
     while time.monotonic() < deadline and not _px4_mode(mon)[0]:
         mon.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         mon.wait_for(lambda: _px4_mode(mon)[0], 1.0)
     assert _px4_mode(mon)[0], "PX4 never armed"
     mon.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
     time.sleep(6.0)  # climb to 2.5 m
-    while time.monotonic() < deadline and _px4_mode(mon)[1] != 6:
-        mon.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)  # custom main mode 6 = OFFBOARD
-        mon.wait_for(lambda: _px4_mode(mon)[1] == 6, 1.0)
-    assert _px4_mode(mon)[1] == 6, f"PX4 refused OFFBOARD (mode {_px4_mode(mon)})"
     return time.monotonic() - t0
+
+
+def _offboard(mon, timeout_s: float) -> bool:
+    """Ask for OFFBOARD (custom main mode 6) once a second; True once the HEARTBEAT says so."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and _px4_mode(mon)[1] != 6:
+        mon.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)
+        mon.wait_for(lambda: _px4_mode(mon)[1] == 6, 1.0)
+    return _px4_mode(mon)[1] == 6
 
 
 def _unwrap(samples):
@@ -213,11 +216,14 @@ def test_vehicle_yaw_in_offboard_flight_turns_toward_the_target_and_stops_when_c
     cfg = daemon_config(
         px4["tmp"], px4["scene"], "vehicle_yaw", PX4_ONBOARD, "px4", supervisor={"restart_backoff_s": 4.0}
     )
+    figure("px4 vehicle_yaw: arm + take-off", _take_off(mon), "s")
+    assert not _offboard(mon, 2.0), "PX4 took OFFBOARD without a setpoint stream"
     daemon = start_daemon(px4["tmp"], cfg)
     try:
         control_pid(daemon)  # the controller is up: its setpoint stream is what lets OFFBOARD in
-        time.sleep(1.0)
-        figure("px4 vehicle_yaw: arm + take-off + OFFBOARD", _fly_offboard(mon), "s")
+        t_offboard = time.monotonic()
+        assert _offboard(mon, 15.0), f"PX4 refused OFFBOARD (mode {_px4_mode(mon)})\n{daemon.log()[-2000:]}"
+        figure("px4 vehicle_yaw: OFFBOARD after the controller started", time.monotonic() - t_offboard, "s")
         yaw0 = mon.vehicle_yaw()[-1][1]
         turned = mon.wait_for(lambda: (mon.vehicle_yaw()[-1][1] - yaw0 + 180.0) % 360.0 - 180.0 > 10.0, 20.0)
         assert turned, f"the vehicle never turned right:\n{daemon.log()[-3000:]}"
