@@ -26,6 +26,8 @@ the source sees only the frames it keeps up with; in between its last box stands
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
 import math
 import time
@@ -91,6 +93,36 @@ class Costs:
         if self.scale != 1.0:
             parts.append(f"scale={self.scale:g}")
         return ",".join(parts) or "table"
+
+    def resolved(self) -> dict[str, Any] | str:
+        """The seconds every tracker and detector name costs (the table as this run uses it; for the key)."""
+        if self.measured:
+            return "measured"
+        return {"trackers": {name: self.tracker(name) for name in sorted(TRACKER_COSTS_S)},
+                "detectors": {name: self.detector(name) for name in sorted(DETECTOR_COSTS_S)},
+                "default_tracker": self.tracker(""), "default_detector": self.detector("")}
+
+
+_ROOT = Path(__file__).resolve().parent.parent
+# The source that decides a pipeline or realtime trajectory besides the config and the costs: the
+# tracker-run loop and its policy, the detector service, the detectors, the trackers, and this simulation.
+POLICY_SOURCES = ("flycamd/daemon/trackrun.py", "flycamd/daemon/policy.py", "flycamd/daemon/detector.py",
+                  "flycamd/detectors/*.py", "flycamd/trackers/*.py", "benchmark/pipeline.py")
+
+
+@functools.cache
+def policy_code_hash(root: Path = _ROOT) -> str:
+    """sha256 of the policy code's source (`POLICY_SOURCES` under `root`), computed once per process.
+
+    Part of the cache key of pipeline and realtime runs, so a rerun into an old --out folder after a
+    code change recomputes them instead of returning stale trajectories.
+    """
+    digest = hashlib.sha256()
+    for pattern in POLICY_SOURCES:
+        for path in sorted(root.glob(pattern)):
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+            digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()
 
 
 def _seconds(text: str, item: str) -> float:
@@ -257,6 +289,11 @@ class Pipeline(Protocol):
         return {"config": dataclasses.asdict(self._config()), "costs": self.costs.describe(), "fps": self.fps,
                 "select": self.select}
 
+    def key_params(self, clip_fps: float) -> dict[str, Any]:
+        """`params()`, the frame rate played, the cost table's values and the policy code's hash."""
+        return {**self.params(), "fps_played": self.fps or clip_fps, "cost_table": self.costs.resolved(),
+                "code": policy_code_hash()}
+
     def _config(self) -> Any:
         from flycamd.daemon.defaults import resolve_auto
         from flycamd.daemon.settings import DaemonConfig
@@ -351,6 +388,11 @@ class Realtime(Protocol):
     def params(self) -> dict[str, Any]:
         """The costs and the fps."""
         return {"costs": self.costs.describe(), "fps": self.fps}
+
+    def key_params(self, clip_fps: float) -> dict[str, Any]:
+        """`params()`, the frame rate played, the cost table's values and the policy code's hash."""
+        return {**self.params(), "fps_played": self.fps or clip_fps, "cost_table": self.costs.resolved(),
+                "code": policy_code_hash()}
 
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],
             ground_truth: Sequence[GroundTruthFrame], label: str = "tracker", fps: float = 30.0,

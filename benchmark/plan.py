@@ -3,7 +3,8 @@
 - Jobs: one run per (clip, resolution, tracker, run number) under one protocol.
 - Cache key: hashes the clip's content hash, tracker name, parameters and model files, protocol and its
   parameters, evaluated size, run number, and the flycamd/OpenCV/cache-format versions (not the
-  thresholds: scoring is not cached).
+  thresholds: scoring is not cached). The timed protocols (pipeline, realtime) add the frame rate
+  played, the cost table's values and a hash of the policy code's source (`Protocol.key_params`).
 """
 
 from __future__ import annotations
@@ -204,7 +205,7 @@ Thresholds are not part of it: runs are scored afresh every time from their cach
         "params": {**spec.defaults, **params},
         "models": _model_hashes(spec),
         "protocol": config.protocol.name,
-        "protocol_params": config.protocol.params(),
+        "protocol_params": config.protocol.key_params(clip.fps),
         "size": list(size),
         "run": run,
     }

@@ -161,8 +161,12 @@ class Protocol(ABC):
     name: ClassVar[str]
 
     def params(self) -> dict[str, Any]:
-        """Parameters that change the outcome (part of the cache key)."""
+        """Parameters that change the outcome (part of the cache key, and shown in results.json)."""
         return {}
+
+    def key_params(self, clip_fps: float) -> dict[str, Any]:
+        """What the key of a run on a clip of `clip_fps` covers: `params()` unless a protocol adds more."""
+        return self.params()
 
     @abstractmethod
     def run(self, make_tracker: Callable[[], Tracker], frames: Sequence[np.ndarray],

@@ -94,3 +94,42 @@ def test_daemon_config_overrides_are_checked_like_the_daemon_s_own() -> None:
         daemon_config(None, [("reinit.verify_interval_s", -1)])
     with pytest.raises(FlycamError, match="no_such_key"):
         daemon_config(None, [("reinit.no_such_key", 1)])
+
+
+def test_the_cache_key_covers_config_costs_fps_and_policy_code(tmp_path, monkeypatch) -> None:
+    from benchmark import pipeline
+    from benchmark.plan import BenchmarkConfig, ClipInfo, run_key
+
+    def key(protocol, fps: float = 25.0) -> str:  # noqa: ANN001
+        config = BenchmarkConfig(trackers=["kcf"], out_dir=tmp_path, protocol=protocol)
+        return run_key(ClipInfo(0, "c", "seedfmt", "c.mp4", 320, 240, fps, "abc", ()), (320, 240), "kcf", {},
+                       1, config)
+
+    base = key(Pipeline(config=daemon_config(None, [])))
+    assert key(Pipeline(config=daemon_config(None, []))) == base  # identical inputs, same key
+    assert key(Pipeline(config=daemon_config(None, [("reinit.verify_interval_s", 0.5)]))) != base
+    assert key(Pipeline(config=daemon_config(None, []), costs=parse_costs("scale=2"))) != base
+    assert key(Pipeline(config=daemon_config(None, []), fps=30.0)) != base
+    assert key(Pipeline(config=daemon_config(None, [])), fps=10.0) != base  # the clip's own fps is played
+    monkeypatch.setitem(pipeline.TRACKER_COSTS_S, "kcf", 0.5)  # an edited cost table
+    assert key(Pipeline(config=daemon_config(None, []))) != base
+    monkeypatch.undo()
+    assert key(Pipeline(config=daemon_config(None, []))) == base
+    real = key(Realtime())
+    assert key(Realtime()) == real and key(Realtime(costs=parse_costs("tracker=9ms"))) != real
+    monkeypatch.setattr(pipeline, "policy_code_hash", lambda: "edited")  # the policy code changed
+    assert key(Pipeline(config=daemon_config(None, []))) != base and key(Realtime()) != real
+
+
+def test_the_policy_code_hash_covers_the_policy_sources(tmp_path) -> None:
+    from benchmark.pipeline import POLICY_SOURCES, policy_code_hash
+
+    for name in ("flycamd/daemon/trackrun.py", "flycamd/daemon/policy.py", "flycamd/trackers/opencv.py"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("x = 1\n")
+    before = policy_code_hash(tmp_path)
+    assert policy_code_hash(tmp_path) == before and len(before) == 64
+    policy_code_hash.cache_clear()
+    (tmp_path / "flycamd/daemon/policy.py").write_text("x = 2\n")
+    assert policy_code_hash(tmp_path) != before
+    assert "flycamd/daemon/trackrun.py" in POLICY_SOURCES and policy_code_hash() == policy_code_hash()
