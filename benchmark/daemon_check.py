@@ -77,7 +77,7 @@ def lock_on_s(gt: list[GroundTruthFrame], results: list[TrackResult], fps: float
 def score(gt: list[GroundTruthFrame], results: list[TrackResult | None], t_iou: float
           ) -> tuple[float, float]:
     """(coverage, absence honesty) over the frames with a result."""
-    from benchmark.absence import absence_honesty
+    from benchmark.metrics import absence_honesty
 
     pairs = [(g, r) for g, r in zip(gt, results, strict=True) if r is not None]
     visible = [(g, r) for g, r in pairs if g.has_object]

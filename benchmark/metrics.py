@@ -32,6 +32,8 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "lt_pr", "lt_re", "lt_f",
     # not in the study: CLEAR-MOT's coverage of the ground truth's length, after the study's columns
     "coverage", "mt_cov", "pt_cov", "ml_cov",
+    # not in the study: absence honesty (the policy shows no box while the object is not visible)
+    "absence",
 )  # fmt: skip
 
 FRAME_CLASSES: tuple[str, ...] = ("TP", "FPd", "FN", "FPa", "TN")
@@ -187,6 +189,14 @@ _METRICS = (
            label="PT_cov"),
     Metric("ml_cov", "lower", "ML by coverage (CLEAR-MOT) = 1 if Coverage <= 0.2 else 0; NaN if it is NaN.",
            label="ML_cov"),
+    Metric(
+        "absence",
+        "higher",
+        "Absence honesty = frames without object and without a hypothesis / frames without object "
+        "(= TN / (TN + FPa): how often no box is shown while the object is not visible); NaN if there "
+        "are no frames without object.",
+        label="Absence",
+    ),
 )
 DEFINITIONS: dict[str, Metric] = {m.name: m for m in _METRICS}
 
@@ -437,6 +447,12 @@ def _completeness_flags(completeness: float) -> tuple[float, float, float]:
     return float(mt), float(not mt and not ml), float(ml)
 
 
+def absence_honesty(gt: Sequence[GroundTruthFrame], hyp: Sequence[TrackResult]) -> float:
+    """Frames without object and without a hypothesis / frames without object (NaN if there are none)."""
+    f = _frames(gt, hyp)
+    return _ratio(int(np.sum(~f.obj & ~f.hyp)), int(np.sum(~f.obj)))
+
+
 def _frag(f: _Frames, t_iou: float) -> int:
     """Covered -> not covered transitions between consecutive scored frames with object."""
     covered = f.obj & f.hyp & (f.iou >= t_iou)
@@ -509,4 +525,5 @@ def evaluate(
         "mt_cov": mt_cov,
         "pt_cov": pt_cov,
         "ml_cov": ml_cov,
+        "absence": _ratio(n["TN"], n["TN"] + n["FPa"]),
     }

@@ -39,8 +39,8 @@ LONG_TERM_KEY = "_long_term"
 DIFFERS_KEY = "_differs"
 LONG_TERM_COLUMNS = ("lt_pr", "lt_re", "lt_f")
 # The metrics of the Markdown tables and the terminal (the CSV files have every metric).
-KEY_METRICS = ("sota", "recall", "precision", "fpf", "sodp", "completeness", "coverage", "auc", "p20",
-               "lt_f", "fps")
+KEY_METRICS = ("sota", "recall", "precision", "fpf", "sodp", "completeness", "coverage", "absence", "auc",
+               "p20", "lt_f", "fps")
 SPREAD_STATS = ("std", "min", "max")
 
 

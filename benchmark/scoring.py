@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark import absence, metrics
+from benchmark import metrics
 from benchmark.replay import Trajectory
 from flycamd.core import Box, GroundTruthFrame, TrackResult
 
@@ -46,7 +46,6 @@ def score(trajectory: Trajectory, ground_truth: Sequence[GroundTruthFrame], size
     gt, hyp = trajectory.scored(ground_truth)
     values = metrics.evaluate(gt, hyp, width=size[0], height=size[1], native_width=native[0],
                               native_height=native[1], t_iou=t_iou, t_dist=t_dist)
-    values["absence"] = absence.absence_honesty(gt, hyp)
     sx, sy = native[0] / size[0], native[1] / size[1]
     success = metrics.success_curve(gt, hyp)
     precision = metrics.precision_curve(gt, hyp, scale=(sx, sy))

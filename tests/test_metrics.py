@@ -11,6 +11,7 @@ from benchmark import metrics
 from benchmark.metrics import (
     DEFINITIONS,
     METRIC_COLUMNS,
+    absence_honesty,
     classify_frames,
     evaluate,
     precision_curve,
@@ -434,7 +435,7 @@ def _reference(gt, res, width, height, nw, nh, t_iou, t_dist) -> dict[str, float
         "pt_cov": float(0.2 < cov.sum() / no < 0.8), "ml_cov": float(cov.sum() / no <= 0.2),
         "fm": (fn + fp) / no, "frag": frag, "fps": n / sum(r.seconds for r in res), "tr": nm / no,
         "auc": succ.mean(), "p20": np.mean(err_native <= 20), "np20": np.mean(err_norm <= 0.2),
-        "lt_pr": pr[best], "lt_re": re[best], "lt_f": f[best],
+        "lt_pr": pr[best], "lt_re": re[best], "lt_f": f[best], "absence": tn / (tn + fpa),
     }  # fmt: skip
 
 
@@ -475,6 +476,18 @@ def test_coverage_bounds_and_empty_cases() -> None:
     assert_metrics(got, {"coverage": 0.8, "mt_cov": 1.0, "pt_cov": 0.0, "ml_cov": 0.0})
     got = evaluate([absent()] * 2, [hyp(), miss()], width=W, height=H)
     assert all(math.isnan(got[k]) for k in ("coverage", "mt_cov", "pt_cov", "ml_cov"))
+
+
+def test_absence_honesty_counts_absent_frames_without_a_box() -> None:
+    # 4 absent frames, 3 of them without a box: 0.75; visible frames do not count, boxes or not.
+    gt = [vis(), vis(), absent(), absent(), absent(), absent()]
+    res = [hyp(), miss(), hyp(), miss(), miss(), miss()]
+    got = evaluate(gt, res, width=W, height=H)
+    assert_metrics(got, {"absence": 0.75, "tn": 3})
+    assert absence_honesty(gt, res) == 0.75
+    assert math.isnan(evaluate([vis()] * 3, [miss()] * 3, width=W, height=H)["absence"])
+    assert math.isnan(absence_honesty([vis()], [hyp()]))  # a clip without absent frames: NaN
+    assert evaluate([absent()] * 2, [miss()] * 2, width=W, height=H)["absence"] == 1.0
 
 
 def test_long_term_aggregate_by_hand() -> None:

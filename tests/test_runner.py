@@ -5,7 +5,9 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ ISSUE_COLUMNS = (
     "clip,res,tracker,protocol,run,t_iou,t_dist,n_frames,n_objects,n_match,tp,fp,fn,tn,sotp,sota,recall,"
     "precision,fpf,sodp,completeness,mt,pt,ml,fm,frag,fps,tr,auc,p20,np20,lt_pr,lt_re,lt_f"
     ",coverage,mt_cov,pt_cov,ml_cov"  # CLEAR-MOT's coverage, after the study's columns (issue 10)
+    ",absence"  # absence honesty (issue 8)
 )
 
 COUNTS = {"updates": 0, "frames_calls": 0}
@@ -179,6 +182,10 @@ def test_results_csv_and_trajectories_recompute_the_metrics(tmp_path):
     outputs.write_trajectories(tmp_path, result)
     text = (tmp_path / "results.csv").read_text()
     assert text.splitlines()[0] == ISSUE_COLUMNS
+    repo = Path(__file__).resolve().parent.parent
+    for doc in ("README.md", "docs/benchmark.md"):  # the documented column order is the written one
+        documented = re.search(r"`(clip,res,[a-z_,.]+)`", (repo / doc).read_text().replace("\n  ", ""))
+        assert documented is not None and documented.group(1).endswith(ISSUE_COLUMNS[-30:]), doc
     table = list(csv.DictReader(text.splitlines()))
     assert len(table) == len(rows) == 4
     for row in table:
