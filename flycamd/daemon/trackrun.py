@@ -9,8 +9,9 @@
   process or anything that answers like it.
 
 The daemon's tracker process (`flycamd.daemon.tracker.TrackerLoop`) drives it over the shared-memory
-ring; the benchmark's `pipeline` protocol drives it over a clip on a simulated clock. Both call
-`process(index, frame)` for each frame the tracker takes, then `finish(index, result)`.
+ring; the benchmark's `pipeline` protocol drives it over a clip on a simulated clock; the in-process
+closed-loop demo (`flycamd.sim.demo`) and the annotation gap filling drive it without a detector.
+Each calls `process(index, frame)` for each frame the tracker takes, then `finish(index, result)`.
 
 States: `searching` (no target yet, or stopped by the ground station), `tracking`, `lost` (had a target
 and lost it; the detector is asked to find it again; the tracker, if it still exists, keeps updating

@@ -3,7 +3,8 @@
 `run_closed_loop_demo(...)` starts the fake autopilot on loopback, a virtual camera whose viewport
 follows the simulated gimbal over a wide clip (the synthetic scene by default, or a real clip), and
 either the daemon pipeline (`flycamd run` as a subprocess with control enabled, `use_daemon=True`) or
-an in-process pipeline (a registry tracker in a thread feeding the real control loop; used by tests).
+an in-process pipeline (the daemon's tracker-run loop, `TrackRun`, without a detector, feeding the real
+control loop; used by tests).
 It returns, and with `echo=True` prints, the centring error: the distance between the ground-truth
 target centre and the viewport centre, in pixels of the viewport (mean, p95), and the fraction of
 frames where the target's centre stayed inside the viewport.
@@ -31,7 +32,7 @@ import numpy as np
 from flycamd import gt_formats, trackers
 from flycamd.control.process import ControlLoop
 from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
-from flycamd.core import Box, TrackRecord, TrackState
+from flycamd.core import Box, TrackRecord
 from flycamd.sim.autopilot import FakeAutopilot, SimSettings
 from flycamd.sim.virtual_camera import VirtualCamera
 
@@ -101,7 +102,8 @@ def centring(
 
 
 class InProcessPipeline:
-    """Virtual camera -> registry tracker (a thread) -> records queue; the real ControlLoop in a thread."""
+    """Virtual camera -> the daemon's tracker-run loop (`TrackRun`, no detector) -> records queue; the
+    real ControlLoop in a thread."""
 
     def __init__(
         self,
@@ -120,26 +122,30 @@ class InProcessPipeline:
 
     def run(self, max_s: float) -> None:
         """Track every camera frame until the clip ends or max_s passes; then stop the controller."""
+        from flycamd.daemon.settings import DaemonConfig
+        from flycamd.daemon.trackrun import NoDetector, TrackRun, tracker_only
+
         control_thread = threading.Thread(target=self.loop.run, name="control", daemon=True)
         control_thread.start()
-        tracker = trackers.create(self.tracker_name)
+        # Every camera frame is taken (no frame store is needed: a catch-up never happens without a
+        # detector); the selection is the ground-truth box on the first frame.
+        run = TrackRun(tracker_only(DaemonConfig()), lambda k: None, NoDetector(),
+                       make_tracker=lambda: trackers.create(self.tracker_name))
         deadline = time.monotonic() + max_s
         try:
             for frame, capture_ts in self.camera:
                 self.n_frames += 1
-                if self.n_frames == 1:
-                    tracker.init(frame, self.init_box)
-                    result_box, ok, conf = self.init_box, True, None
-                else:
-                    res = tracker.update(frame)
-                    result_box, ok, conf = res.box, res.has_hypothesis, res.confidence
+                index = self.n_frames
+                step = run.start(index, frame, self.init_box) if index == 1 else run.process(index, frame)
+                box = run.finish(index, step.result)
+                result = step.result
                 rec = TrackRecord(
-                    self.n_frames,
+                    index,
                     capture_ts,
-                    result_box if ok else None,
-                    ok,
-                    conf,
-                    TrackState.TRACKING if ok else TrackState.LOST,
+                    box,
+                    box is not None,
+                    result.confidence if result is not None else None,
+                    step.state,
                     time.monotonic() - capture_ts,
                     self.camera.width,
                     self.camera.height,
