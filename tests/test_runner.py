@@ -267,3 +267,16 @@ def test_every_tracker_runs_on_read_only_frame_views(tmp_path):
     assert not result.failures
     for record in result.records:
         assert record["errors"] == [], (record["tracker"], record["errors"])
+
+
+def test_a_policy_code_change_recomputes_cached_realtime_runs(tmp_path, monkeypatch):
+    from benchmark import pipeline
+
+    clip = _clip(40, seed=3)
+    config = BenchmarkConfig(trackers=["mosse"], out_dir=tmp_path, protocol=pipeline.Realtime(
+        costs=pipeline.parse_costs("tracker=5ms")))
+    assert run_benchmark([clip], config).n_computed == 1
+    assert run_benchmark([clip], config).n_cached == 1  # same code, same inputs: from the cache
+    monkeypatch.setattr(pipeline, "policy_code_hash", lambda: "after an edit")
+    again = run_benchmark([clip], config)
+    assert (again.n_computed, again.n_cached) == (1, 0)  # not the stale trajectory of the old code
