@@ -186,10 +186,14 @@ def load_clips(args: argparse.Namespace) -> list[Any]:
     if not args.inputs:
         raise FlycamError("no clips given: name clips, suite files or folders of clips, or use --demo")
     from benchmark.datasets import resolve_inputs
+    from benchmark.datasets.clip import deferred_counting
 
     # A cluster's workers reopen the clips by path: make the paths independent of this working directory.
     inputs = [os.path.abspath(p) for p in args.inputs] if getattr(args, "scheduler", None) else args.inputs
-    clips = resolve_inputs(inputs)
+    # A video's frames not yet counted are counted by their one decode into the frame store, which checks
+    # them against the ground truth's rows (the same one-line error as when opening).
+    with deferred_counting():
+        clips = resolve_inputs(inputs)
     if not clips:
         raise FlycamError(f"no clips found in {', '.join(args.inputs)}")
     return clips

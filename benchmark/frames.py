@@ -79,10 +79,13 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
         native = np.empty((clip.height, clip.width, 3), np.uint8)
         takes_out = "out" in inspect.signature(clip.frames).parameters
         count = 0
-        for i, frame in enumerate(clip.frames(out=native) if takes_out else clip.frames()):
-            if i >= n:
-                break
+        # Every frame the reader yields is counted, past `n` too: a video whose frames were not counted
+        # when it was opened (`Clip.count_from_gt`) is checked against its ground truth here, by the
+        # reader, in this one decode.
+        for frame in clip.frames(out=native) if takes_out else clip.frames():
             count += 1
+            if count > n:
+                continue
             for width, height, _, _, fh, buffer in outs:
                 if (frame.shape[1], frame.shape[0]) == (width, height):
                     fh.write(np.ascontiguousarray(frame).data)

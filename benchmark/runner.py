@@ -160,6 +160,11 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig, progress: Progr
             if not config.keep_frames:
                 with contextlib.suppress(OSError):  # only when empty: another benchmark may share it
                     config.frames_dir.rmdir()
+    for i, tasks in tasks_by_clip.items():
+        # A run replayed from a decode that checked the frame count: remember the count.
+        if hasattr(clips[i], "count_verified") and any(
+                t.cached is None and t.job.key in records and t.job.key not in failures for t in tasks):
+            clips[i].count_verified()
     score_start = time.perf_counter()
     kept = [job for job in jobs if job.key in records and job.key not in failures]
     scored = [score_record(records[job.key], job.clip.ground_truth, config.t_iou, config.t_dist)

@@ -7,12 +7,13 @@ of zero area) means the object is not in the frame.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import logging
 import math
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +55,9 @@ class Clip:
     images: tuple[Path, ...] = ()  # the frame images in order, for image-folder clips
     gt_files: tuple[Path, ...] = ()  # the annotation files (part of the content hash)
     hash_salt: str = ""  # what else selects the ground truth (e.g. the MOT object id)
+    # The ground-truth file that claims one row per frame of `video`, while the video's frames have not
+    # been counted yet: decoding then checks the claim (`check_row_count`'s error) instead of opening.
+    count_from_gt: Path | None = None
     _content_hash: str | None = field(default=None, init=False, repr=False)
 
     @property
@@ -68,10 +72,24 @@ class Clip:
         is yielded, overwritten by the next frame: no allocation per frame.
         """
         if self.video is not None:
-            yield from _video_frames(self.video, self.n_frames, self.width, self.height, out)
+            on_mismatch = None
+            if self.count_from_gt is not None:
+                gt_path, video = self.count_from_gt, self.video
+
+                def on_mismatch(decoded: int, expected: int) -> None:
+                    check_row_count(gt_path, expected, video, decoded)
+
+            yield from _video_frames(self.video, self.n_frames, self.width, self.height, out, on_mismatch)
             return
         for path in self.images:
             yield read_image(path, (self.width, self.height))
+
+    def count_verified(self) -> None:
+        """The frames were decoded and their number matched: remember it (no counting when next opened)."""
+        if self.count_from_gt is not None and self.video is not None:
+            info = [self.n_frames, self.width, self.height, self.fps]
+            facts.fact("video", self.video, lambda: info)
+            self.count_from_gt = None
 
     def content_hash(self) -> str:
         """sha256 (hex) over the frame files, the annotation files and the ground-truth selection."""
@@ -121,6 +139,45 @@ def probe_video(path: Path) -> VideoInfo:
     return VideoInfo(int(values[0]), int(values[1]), int(values[2]), float(values[3]))
 
 
+_DEFER_COUNT = [False]
+
+
+@contextlib.contextmanager
+def deferred_counting() -> Iterator[None]:
+    """Within it, readers whose ground truth has one row per frame do not decode a video to count its
+    frames when the count is not remembered: the clip's one decode (into the frame store) checks it."""
+    before = _DEFER_COUNT[0]
+    _DEFER_COUNT[0] = True
+    try:
+        yield
+    finally:
+        _DEFER_COUNT[0] = before
+
+
+def video_for_rows(path: Path) -> tuple[VideoInfo, bool]:
+    """(info, counted) for a video whose ground truth claims one row per frame.
+
+    The remembered or decoded count (`counted` True), or, inside `deferred_counting()` when the count is
+    not remembered, only the size and fps from the first frame (`counted` False, n_frames 0): the
+    caller then takes the row count and sets the clip's `count_from_gt`, and decoding checks it.
+    """
+    if not _DEFER_COUNT[0]:
+        return probe_video(path), True
+    known = facts.known("video", path)
+    if known is not None:
+        return VideoInfo(int(known[0]), int(known[1]), int(known[2]), float(known[3])), True
+    cap = cv2.VideoCapture(str(path.resolve()))
+    try:
+        ok, frame = cap.read() if cap.isOpened() else (False, None)
+        if not ok or frame is None:
+            raise DataError(f"{path}: cannot decode video (no frame could be read)")
+        fps = cap.get(cv2.CAP_PROP_FPS)
+    finally:
+        cap.release()
+    fps = fps if math.isfinite(fps) and fps > 0 else DEFAULT_IMAGE_FPS
+    return VideoInfo(0, frame.shape[1], frame.shape[0], float(fps)), False
+
+
 @functools.lru_cache(maxsize=256)
 def _probe_video(path: str, size: int, mtime_ns: int) -> VideoInfo:
     cap = cv2.VideoCapture(path)
@@ -138,8 +195,10 @@ def _probe_video(path: str, size: int, mtime_ns: int) -> VideoInfo:
     return VideoInfo(n_frames, frame.shape[1], frame.shape[0], float(fps))
 
 
-def _video_frames(path: Path, expected: int, width: int, height: int,
-                  out: np.ndarray | None = None) -> Iterator[np.ndarray]:
+def _video_frames(path: Path, expected: int, width: int, height: int, out: np.ndarray | None = None,
+                  on_mismatch: Callable[[int, int], None] | None = None) -> Iterator[np.ndarray]:
+    """Frames in order; `on_mismatch(decoded, expected)` raises when the count differs (default: the
+    count taken when the clip was opened)."""
     cap = cv2.VideoCapture(str(path))
     n_frames = 0
     try:
@@ -149,6 +208,10 @@ def _video_frames(path: Path, expected: int, width: int, height: int,
                 break
             n_frames += 1
             if n_frames > expected:
+                if on_mismatch is not None:
+                    while cap.grab():  # the whole count, for the message
+                        n_frames += 1
+                    on_mismatch(n_frames, expected)
                 raise DataError(f"{path}: decoded more than the {expected} frames counted when it was opened")
             if frame.shape[:2] != (height, width):
                 raise DataError(f"{path}: frame {n_frames} is {frame.shape[1]}x{frame.shape[0]}, "
@@ -156,6 +219,8 @@ def _video_frames(path: Path, expected: int, width: int, height: int,
             yield frame
     finally:
         cap.release()
+    if n_frames != expected and on_mismatch is not None:
+        on_mismatch(n_frames, expected)
     if n_frames != expected:
         raise DataError(f"{path}: decoded {n_frames} frames, expected {expected} "
                         "(counted when it was opened)")

@@ -43,6 +43,12 @@ def _load() -> dict[str, Any]:
     return _FACTS
 
 
+def known(kind: str, path: Path) -> Any:
+    """The stored value for this file while its size and mtime are unchanged, else None."""
+    stat = path.stat()
+    return _load().get(f"{kind}\0{path.resolve()}\0{stat.st_size}\0{stat.st_mtime_ns}")
+
+
 def fact(kind: str, path: Path, compute: Callable[[], Any]) -> Any:
     """`compute()` for this file, or its stored value while the file's size and mtime are unchanged."""
     global _DIRTY

@@ -14,7 +14,7 @@ from pathlib import Path
 from flycamd.errors import DataError
 from flycamd.gt_formats import read_tld
 
-from .clip import VIDEO_SUFFIXES, Clip, check_row_count, gt_frame, probe_video
+from .clip import VIDEO_SUFFIXES, Clip, check_row_count, gt_frame, video_for_rows
 
 GT_NAME = "gt.txt"
 
@@ -37,10 +37,11 @@ def read(path: Path, folder: Path) -> Clip:
         raise DataError(f"{folder}: TLD layout needs exactly one video beside gt.txt, "
                         f"found {len(videos)} ({names})")
     video = videos[0]
-    info = probe_video(video)
+    info, counted = video_for_rows(video)
     gt_path = folder / GT_NAME
     rows = read_tld(gt_path)
-    check_row_count(gt_path, len(rows), video, info.n_frames)
+    if counted:
+        check_row_count(gt_path, len(rows), video, info.n_frames)
     gt = [gt_frame(row.box, info.width, info.height, row.where) for row in rows]
     return Clip(name=folder.name, path=path, fmt="tld", ground_truth=gt, width=info.width, height=info.height,
-                fps=info.fps, video=video, gt_files=(gt_path,))
+                fps=info.fps, video=video, gt_files=(gt_path,), count_from_gt=None if counted else gt_path)
