@@ -23,8 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 from benchmark.frames import decode_clip, frames_file_ok
 from benchmark.plan import BenchmarkConfig
 from benchmark.tasks import RunTask, run_task
@@ -55,12 +53,16 @@ def describe_error(exc: BaseException) -> str:
 
 def quiet_opencv() -> None:
     """Only errors from OpenCV's own logger (the DNN trackers warn on every init otherwise)."""
+    import cv2
+
     with contextlib.suppress(AttributeError):
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 
 def init_worker() -> None:
     """Worker set-up: single-threaded OpenCV; Ctrl-C is handled by the main process only."""
+    import cv2
+
     cv2.setNumThreads(1)
     quiet_opencv()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -94,6 +96,8 @@ def _report(sink: Sink, task: RunTask, record: dict[str, Any]) -> None:
 
 def run_serial(work: Work, config: BenchmarkConfig, sink: Sink) -> None:
     """Everything in this process, single-threaded OpenCV (restored afterwards)."""
+    import cv2
+
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     quiet_opencv()

@@ -16,7 +16,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from benchmark.plan import BenchmarkConfig, ClipInfo
@@ -60,6 +59,8 @@ def decode_clip(clip: Any, targets: Sequence[tuple[int, int, str]]) -> float:
     Frames are written straight into the files the jobs memory-map. Returns the seconds taken.
     DataError before anything is written if the folder lacks the space.
     """
+    import cv2
+
     start = time.perf_counter()
     n = clip.n_frames
     if targets:

@@ -11,11 +11,12 @@ centre distance in relative coordinates (dx / width, dy / height), IoU the usual
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -237,8 +238,33 @@ class _Frames:
     seconds: np.ndarray
 
 
+_MEMO: list[dict[tuple[int, int], tuple[Any, Any, _Frames]]] = []
+
+
+@contextlib.contextmanager
+def reuse_frames() -> Iterator[None]:
+    """Within it, the per-frame arrays of a (gt, hyp) pair are extracted once for every metric asked of
+    the same two sequences (by identity; they must not change inside it)."""
+    _MEMO.append({})
+    try:
+        yield
+    finally:
+        _MEMO.pop()
+
+
 def _frames(gt: Sequence[GroundTruthFrame], hyp: Sequence[TrackResult]) -> _Frames:
-    """Check lengths and extract the per-frame arrays."""
+    """Check lengths and extract the per-frame arrays (once per pair inside `reuse_frames`)."""
+    if not _MEMO:
+        return _extract_frames(gt, hyp)
+    key = (id(gt), id(hyp))
+    hit = _MEMO[-1].get(key)
+    if hit is None or hit[0] is not gt or hit[1] is not hyp:
+        hit = (gt, hyp, _extract_frames(gt, hyp))  # the references keep the ids from being reused
+        _MEMO[-1][key] = hit
+    return hit[2]
+
+
+def _extract_frames(gt: Sequence[GroundTruthFrame], hyp: Sequence[TrackResult]) -> _Frames:
     if len(gt) != len(hyp):
         raise FlycamError(
             f"metrics: {len(gt)} ground-truth frames but {len(hyp)} tracker results; "

@@ -176,13 +176,16 @@ def summary_rows(result: BenchmarkResult, rows: Sequence[dict[str, Any]]) -> lis
     long-term data (so summary rows aggregate LT-Pr/Re/F the VOT way) and whether its trajectory
     differs from its repeats (`differs_from_repeats`)."""
     out = []
-    for row, record, job, differs in zip(rows, result.records, result.jobs, differs_from_repeats(result),
-                                         strict=True):
-        size, native = (job.width, job.height), (job.clip.width, job.clip.height)
-        gt, hyp = trajectory_from_rows(record["trajectory"]).scored(
-            scale_ground_truth(job.clip.ground_truth, native, size))
+    known = result.long_term if len(result.long_term) == len(result.records) else [None] * len(result.records)
+    for row, record, job, differs, long_term in zip(rows, result.records, result.jobs,
+                                                    differs_from_repeats(result), known, strict=True):
+        if long_term is None:  # a result not from run_benchmark's scoring
+            size, native = (job.width, job.height), (job.clip.width, job.clip.height)
+            gt, hyp = trajectory_from_rows(record["trajectory"]).scored(
+                scale_ground_truth(job.clip.ground_truth, native, size))
+            long_term = metrics.long_term_data(gt, hyp)
         out.append({**row, "res": job.res_group or row["res"],
-                    report.LONG_TERM_KEY: metrics.long_term_data(gt, hyp), report.DIFFERS_KEY: differs})
+                    report.LONG_TERM_KEY: long_term, report.DIFFERS_KEY: differs})
     return out
 
 

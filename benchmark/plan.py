@@ -19,8 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 import flycamd
 from benchmark.replay import OnePass, Protocol
 from flycamd import trackers
@@ -188,6 +186,30 @@ def _model_hashes(spec: trackers.TrackerSpec) -> dict[str, str]:
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def opencv_version() -> str:
+    """cv2.__version__, without importing OpenCV (a fifth of a second) when this installation's version
+    is remembered in the file facts (keyed on OpenCV's extension module: its size and mtime)."""
+    import importlib.util
+    import sys
+
+    if "cv2" not in sys.modules:
+        spec = importlib.util.find_spec("cv2")
+        folders = list(spec.submodule_search_locations or []) if spec is not None else []
+        binaries = sorted(p for folder in folders for p in Path(folder).rglob("cv2*.so"))
+        if binaries:
+            from benchmark.datasets import facts
+
+            return str(facts.fact("opencv_version", binaries[0], _import_opencv_version))
+    return _import_opencv_version()
+
+
+def _import_opencv_version() -> str:
+    import cv2
+
+    return str(cv2.__version__)
+
+
 def run_key(clip: ClipInfo, size: tuple[int, int], tracker: str, params: dict[str, Any], run: int,
             config: BenchmarkConfig) -> str:
     """Cache key of one run (sha256 hex): what the tracker saw and how it was configured.
@@ -198,7 +220,7 @@ Thresholds are not part of it: runs are scored afresh every time from their cach
     data = {
         "cache_version": CACHE_VERSION,
         "flycamd": flycamd.__version__,
-        "opencv": cv2.__version__,
+        "opencv": opencv_version(),
         "clip": clip.content_hash,
         "tracker": tracker,
         "origin": spec.origin,
@@ -220,9 +242,15 @@ def clip_infos(clips: Sequence[Any]) -> list[ClipInfo]:
             for i, (c, name) in enumerate(zip(clips, names, strict=True))]
 
 
-def plan(infos: Sequence[ClipInfo], config: BenchmarkConfig) -> list[Job]:
-    """Every run of the benchmark, in output order; widths above a clip's own are skipped unless upscale."""
-    check_trackers(config.trackers, config.tracker_params)
+def plan(infos: Sequence[ClipInfo], config: BenchmarkConfig, check: bool = True) -> list[Job]:
+    """Every run of the benchmark, in output order; widths above a clip's own are skipped unless upscale.
+
+    `check=False` leaves building each tracker once (`check_trackers`) to the caller, which does it only
+    for trackers with runs to compute (building the first imports OpenCV); an unknown tracker or missing
+    model files still fail here, in the run keys.
+    """
+    if check:
+        check_trackers(config.trackers, config.tracker_params)
     jobs: list[Job] = []
     for clip in infos:
         sizes: list[tuple[int, int]] = []

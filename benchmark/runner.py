@@ -34,7 +34,13 @@ from benchmark.plan import (
     scale_ground_truth,
     unique_names,
 )
-from benchmark.scoring import frame_classes, score, score_record, trajectory_from_rows, trajectory_rows
+from benchmark.scoring import (
+    frame_classes,
+    score,
+    score_run,
+    trajectory_from_rows,
+    trajectory_rows,
+)
 from benchmark.tasks import RunTask, run_task, video_path
 from flycamd import trackers
 
@@ -64,6 +70,7 @@ class BenchmarkResult:
     wall_s: float
     failures: list[tuple[Job, str]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    long_term: list[Any] = field(default_factory=list)  # per record, its metrics.LongTermData (from scoring)
 
 
 ProgressFn = Callable[[int, int, str], None]  # (done, total, label)
@@ -117,9 +124,12 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig, progress: Progr
     """
     start = time.perf_counter()
     infos = clip_infos(clips)
-    jobs = plan(infos, config)
+    jobs = plan(infos, config, check=False)
     records: dict[str, dict[str, Any]] = {}
     tasks_by_clip = _tasks(clips, jobs, config, records)
+    # Building each tracker once checks its parameters; only for trackers with runs to compute.
+    to_compute = {t.job.tracker for tasks in tasks_by_clip.values() for t in tasks if t.cached is None}
+    check_trackers(sorted(to_compute), config.tracker_params)
     n_cached = sum(1 for job in jobs if job.key in records)
     n_computed = sum(1 for tasks in tasks_by_clip.values() for t in tasks if t.cached is None)
     done = [len(jobs) - sum(len(t) for t in tasks_by_clip.values())]
@@ -167,10 +177,12 @@ def run_benchmark(clips: Sequence[Any], config: BenchmarkConfig, progress: Progr
             clips[i].count_verified()
     score_start = time.perf_counter()
     kept = [job for job in jobs if job.key in records and job.key not in failures]
-    scored = [score_record(records[job.key], job.clip.ground_truth, config.t_iou, config.t_dist)
-              for job in kept]
+    scored_runs = [score_run(records[job.key], job.clip.ground_truth, config.t_iou, config.t_dist)
+                   for job in kept]
+    scored = [record for record, _ in scored_runs]
     timings = {"decode_s": sink.decode_s[0],
                "replay_s": replay_s[0],
                "scoring_s": time.perf_counter() - score_start}
     return BenchmarkResult(kept, scored, n_cached, n_computed - len(failures), time.perf_counter() - start,
-                           [(job, failures[job.key]) for job in jobs if job.key in failures], timings)
+                           [(job, failures[job.key]) for job in jobs if job.key in failures], timings,
+                           [long_term for _, long_term in scored_runs])

@@ -43,15 +43,25 @@ def trajectory_rows(trajectory: Trajectory, width: int, height: int) -> list[lis
 def score(trajectory: Trajectory, ground_truth: Sequence[GroundTruthFrame], size: tuple[int, int],
           native: tuple[int, int], t_iou: float, t_dist: float) -> tuple[dict[str, float], dict[str, Any]]:
     """(metrics, curves) of a trajectory against ground truth already in pixels of `size`."""
+    values, curves, _ = score_with_long_term(trajectory, ground_truth, size, native, t_iou, t_dist)
+    return values, curves
+
+
+def score_with_long_term(trajectory: Trajectory, ground_truth: Sequence[GroundTruthFrame],
+                         size: tuple[int, int], native: tuple[int, int], t_iou: float, t_dist: float,
+                         ) -> tuple[dict[str, float], dict[str, Any], metrics.LongTermData]:
+    """`score`, and the run's long-term data for the summaries, from one pass over the frames."""
     gt, hyp = trajectory.scored(ground_truth)
-    values = metrics.evaluate(gt, hyp, width=size[0], height=size[1], native_width=native[0],
-                              native_height=native[1], t_iou=t_iou, t_dist=t_dist)
-    sx, sy = native[0] / size[0], native[1] / size[1]
-    success = metrics.success_curve(gt, hyp)
-    precision = metrics.precision_curve(gt, hyp, scale=(sx, sy))
+    with metrics.reuse_frames():
+        values = metrics.evaluate(gt, hyp, width=size[0], height=size[1], native_width=native[0],
+                                  native_height=native[1], t_iou=t_iou, t_dist=t_dist)
+        sx, sy = native[0] / size[0], native[1] / size[1]
+        success = metrics.success_curve(gt, hyp)
+        precision = metrics.precision_curve(gt, hyp, scale=(sx, sy))
+        long_term = metrics.long_term_data(gt, hyp)
     curves = {name: [np.asarray(x).tolist(), np.asarray(y).tolist()]
               for name, (x, y) in (("success", success), ("precision", precision))}
-    return values, curves
+    return values, curves, long_term
 
 
 def frame_classes(trajectory: Trajectory, ground_truth: Sequence[GroundTruthFrame], size: tuple[int, int],
@@ -89,6 +99,12 @@ def score_record(record: dict[str, Any], ground_truth: Sequence[GroundTruthFrame
 
     `ground_truth` is the clip's, in native pixels; it is scaled to the run's evaluated size here.
     """
+    return score_run(record, ground_truth, t_iou, t_dist)[0]
+
+
+def score_run(record: dict[str, Any], ground_truth: Sequence[GroundTruthFrame], t_iou: float,
+              t_dist: float) -> tuple[dict[str, Any], metrics.LongTermData]:
+    """`score_record`, and the run's long-term data (what the summaries need besides the metrics)."""
     size = (int(record["res"]), int(record["height"]))
     native = (int(record["native_width"]), int(record["native_height"]))
     if native == size:
@@ -96,5 +112,6 @@ def score_record(record: dict[str, Any], ground_truth: Sequence[GroundTruthFrame
     else:
         gt = [g if g.box is None else GroundTruthFrame(g.box.rescaled(native, size), g.visibility)
               for g in ground_truth]
-    values, curves = score(trajectory_from_rows(record["trajectory"]), gt, size, native, t_iou, t_dist)
-    return {**record, "t_iou": t_iou, "t_dist": t_dist, "metrics": values, "curves": curves}
+    trajectory = trajectory_from_rows(record["trajectory"])
+    values, curves, long_term = score_with_long_term(trajectory, gt, size, native, t_iou, t_dist)
+    return {**record, "t_iou": t_iou, "t_dist": t_dist, "metrics": values, "curves": curves}, long_term

@@ -17,7 +17,6 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from benchmark.datasets import facts
@@ -166,6 +165,8 @@ def video_for_rows(path: Path) -> tuple[VideoInfo, bool]:
     known = facts.known("video", path)
     if known is not None:
         return VideoInfo(int(known[0]), int(known[1]), int(known[2]), float(known[3])), True
+    import cv2  # not on a fully cached run
+
     cap = cv2.VideoCapture(str(path.resolve()))
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)
@@ -180,6 +181,8 @@ def video_for_rows(path: Path) -> tuple[VideoInfo, bool]:
 
 @functools.lru_cache(maxsize=256)
 def _probe_video(path: str, size: int, mtime_ns: int) -> VideoInfo:
+    import cv2
+
     cap = cv2.VideoCapture(path)
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)
@@ -199,6 +202,8 @@ def _video_frames(path: Path, expected: int, width: int, height: int, out: np.nd
                   on_mismatch: Callable[[int, int], None] | None = None) -> Iterator[np.ndarray]:
     """Frames in order; `on_mismatch(decoded, expected)` raises when the count differs (default: the
     count taken when the clip was opened)."""
+    import cv2
+
     cap = cv2.VideoCapture(str(path))
     n_frames = 0
     try:
@@ -228,6 +233,8 @@ def _video_frames(path: Path, expected: int, width: int, height: int, out: np.nd
 
 def read_image(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
     """Read one frame image as BGR uint8; `size` (width, height) is checked when given."""
+    import cv2
+
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise DataError(f"{path}: cannot read image")

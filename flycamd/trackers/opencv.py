@@ -11,7 +11,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import cv2
 import numpy as np
 
 from flycamd.core import Box, TrackResult
@@ -99,41 +98,57 @@ def _model(relpath: str) -> str:
 
 def make_csrt(**params: Any) -> OpenCVTracker:
     """CSRT (discriminative correlation filter with channel and spatial reliability)."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("csrt", _with_params(cv2.TrackerCSRT_Params, cv2.TrackerCSRT.create, "csrt", params))
 
 
 def make_kcf(**params: Any) -> OpenCVTracker:
     """KCF (kernelized correlation filters)."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("kcf", _with_params(cv2.TrackerKCF_Params, cv2.TrackerKCF.create, "kcf", params))
 
 
 def make_mil(**params: Any) -> OpenCVTracker:
     """MIL (multiple instance learning)."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("mil", _with_params(cv2.TrackerMIL_Params, cv2.TrackerMIL.create, "mil", params))
 
 
 def make_boosting(**params: Any) -> OpenCVTracker:
     """Legacy online boosting tracker."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("boosting", _no_params("boosting", cv2.legacy.TrackerBoosting.create, params))
 
 
 def make_medianflow(**params: Any) -> OpenCVTracker:
     """Legacy Median Flow tracker."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("medianflow", _no_params("medianflow", cv2.legacy.TrackerMedianFlow.create, params))
 
 
 def make_tld(**params: Any) -> OpenCVTracker:
     """Legacy TLD (tracking, learning, detection) tracker."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("tld", _no_params("tld", cv2.legacy.TrackerTLD.create, params))
 
 
 def make_mosse(**params: Any) -> OpenCVTracker:
     """Legacy MOSSE correlation filter."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     return OpenCVTracker("mosse", _no_params("mosse", cv2.legacy.TrackerMOSSE.create, params))
 
 
 def make_nano(score_threshold: float | None = None, **params: Any) -> OpenCVTracker:
     """NanoTrack V2 (Siamese, ONNX); reports a score."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     params = {"backbone": _model(NANO_BACKBONE), "neckhead": _model(NANO_HEAD), **params}
     make = _with_params(cv2.TrackerNano_Params, cv2.TrackerNano.create, "nano", params)
     return OpenCVTracker("nano", make, has_score=True, score_threshold=score_threshold)
@@ -141,6 +156,8 @@ def make_nano(score_threshold: float | None = None, **params: Any) -> OpenCVTrac
 
 def make_vit(score_threshold: float | None = None, **params: Any) -> OpenCVTracker:
     """VitTrack (transformer, ONNX); reports a score."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     params = {"net": _model(VIT_NET), **params}
     make = _with_params(cv2.TrackerVit_Params, cv2.TrackerVit.create, "vit", params)
     return OpenCVTracker("vit", make, has_score=True, score_threshold=score_threshold)
@@ -148,6 +165,8 @@ def make_vit(score_threshold: float | None = None, **params: Any) -> OpenCVTrack
 
 def make_dasiamrpn(score_threshold: float | None = None, **params: Any) -> OpenCVTracker:
     """DaSiamRPN (Siamese region proposal, ONNX); reports a score."""
+    import cv2  # when a tracker is built, not when the registry is listed
+
     params = {"model": _model(DASIAM_MODEL), "kernel_r1": _model(DASIAM_R1),
               "kernel_cls1": _model(DASIAM_CLS1), **params}
     make = _with_params(cv2.TrackerDaSiamRPN_Params, cv2.TrackerDaSiamRPN.create, "dasiamrpn", params)
