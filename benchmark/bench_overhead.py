@@ -61,6 +61,30 @@ def _line(text: str, prefix: str) -> str:
     return next((line for line in text.splitlines() if line.startswith(prefix)), "")
 
 
+def _reruns(args: argparse.Namespace) -> int:
+    """The cached re-run alone, N times, alternating with the baseline's; one output folder and cache."""
+    trees = [("this tree", {**os.environ})]
+    if args.baseline:
+        trees.append(("baseline", {**os.environ, "PYTHONPATH": os.path.abspath(args.baseline)}))
+    with tempfile.TemporaryDirectory(prefix="flycamd-bench-rerun-") as tmp:
+        cmd = _command(args.inputs, Path(tmp) / "out", args)
+        for _, env in trees:
+            _run(cmd, env)  # fills the cache (the first) and the facts, outputs and plots of each tree
+        times: dict[str, list[float]] = {name: [] for name, _ in trees}
+        for _ in range(args.rerun):
+            for name, env in trees:
+                times[name].append(_run(cmd, env)[0])
+    for name, values in times.items():
+        values.sort()
+        print(f"cached re-run, {name:9s}: min {values[0]:.3f} s, median {values[len(values) // 2]:.3f} s, "
+              f"max {values[-1]:.3f} s ({len(values)} runs)")
+    if args.baseline:
+        ratios = sorted(a / b for a, b in zip(times["this tree"], times["baseline"], strict=True))
+        print(f"this tree / baseline, run by run: {ratios[0]:.2f}-{ratios[-1]:.2f} "
+              f"(median {ratios[len(ratios) // 2]:.2f})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Measure and print."""
     parser = argparse.ArgumentParser(prog="python -m benchmark.bench_overhead", description=__doc__,
@@ -69,13 +93,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trackers", default="kcf")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--res", default="native")
+    parser.add_argument("--rerun", type=int, metavar="N",
+                        help="only the cached re-run: fill the cache once, then time N re-runs (alternating "
+                             "with the baseline's when --baseline is given) and print min / median / max")
     parser.add_argument("--baseline", metavar="SRC",
                         help="also time the same commands with this source tree first on PYTHONPATH (e.g. an "
                              "older checkout: git archive COMMIT | tar -x -C SRC), before this tree")
     args = parser.parse_args(argv)
+    if args.rerun:
+        return _reruns(args)
     if args.baseline:
-        base_env = {**os.environ, "PYTHONPATH": os.path.abspath(args.baseline)}
         with tempfile.TemporaryDirectory(prefix="flycamd-bench-overhead-base-") as tmp:
+            # Its own empty facts, like this tree's first run: both count frames they never saw.
+            base_env = {**os.environ, "PYTHONPATH": os.path.abspath(args.baseline),
+                        "FLYCAMD_CACHE_DIR": str(Path(tmp) / "facts")}
             base_first, _ = _run(_command(args.inputs, Path(tmp) / "warm", args), base_env)
             base_cached, _ = _run(_command(args.inputs, Path(tmp) / "warm", args), base_env)
             base_updates, base_frames = _updates(Path(tmp) / "warm")

@@ -46,5 +46,5 @@ def write_coverage_table(out_dir: Path, rows: Sequence[dict[str, Any]], records:
     table += [f"| {r['clip']} | {r['res']} | {r['tracker']} | {r['protocol']} | {_fmt(r['coverage'])} | "
               f"{_fmt(r['absence'])} |" for r in coverage_rows(records)]
     text = "\n".join(table) + "\n"
-    fileio.write_atomic(Path(out_dir) / "summary_coverage.md", text)
+    fileio.write_atomic_if_changed(Path(out_dir) / "summary_coverage.md", text)
     return text

@@ -46,8 +46,8 @@ TRAJECTORY_FORMAT = (
 
 
 def versions() -> dict[str, str]:
-    """Versions of what produced the results."""
-    import cv2
+    """Versions of what produced the results (OpenCV's without importing it when it is remembered)."""
+    from benchmark.plan import opencv_version
 
     def dist(name: str) -> str:
         try:
@@ -57,7 +57,7 @@ def versions() -> dict[str, str]:
 
     return {
         "flycamd": flycamd.__version__,
-        "opencv": cv2.__version__,
+        "opencv": opencv_version(),
         "numpy": np.__version__,
         "onnxruntime": dist("onnxruntime"),
         "python": sys.version.split()[0],
@@ -135,8 +135,8 @@ def _unique_clips(jobs: Sequence[Job]) -> list[Any]:
 def write_results(out_dir: Path, result: BenchmarkResult, meta: dict[str, Any]) -> list[dict[str, Any]]:
     """results.csv (exactly RESULT_COLUMNS) and results.json (metadata + rows + per-run extras)."""
     rows = [result_row(r) for r in result.records]
-    fileio.write_atomic(out_dir / "results.csv", csv_text(RESULT_COLUMNS, [[row[c] for c in RESULT_COLUMNS]
-                                                                            for row in rows]))
+    table = [[row[c] for c in RESULT_COLUMNS] for row in rows]
+    fileio.write_atomic_if_changed(out_dir / "results.csv", csv_text(RESULT_COLUMNS, table))
     runs = []
     for row, record, job, differs in zip(rows, result.records, result.jobs, differs_from_repeats(result),
                                          strict=True):

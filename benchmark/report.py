@@ -252,12 +252,13 @@ def write_tables(rows: Sequence[Mapping[str, object]], out_dir: str | Path) -> s
     out_dir = Path(out_dir)
     by_tracker, by_clip = summary_by_tracker(rows), summary_by_clip(rows)
     tracker_md = format_markdown_table(by_tracker, CONSOLE_COLUMNS)
-    fileio.write_atomic(out_dir / "summary_tracker.md", tracker_md)
-    fileio.write_atomic(out_dir / "summary_tracker.csv",
-                        format_csv(by_tracker, _csv_columns(TRACKER_TABLE_KEYS, by_tracker)))
-    fileio.write_atomic(out_dir / "summary_clip.md", format_markdown_table(by_clip, CLIP_MD_COLUMNS))
-    clip_csv = format_csv(by_clip, _csv_columns(CLIP_TABLE_KEYS, by_clip))
-    fileio.write_atomic(out_dir / "summary_clip.csv", clip_csv)
+    # Only what changed is written (a cached re-run at the same thresholds writes none of them).
+    write = fileio.write_atomic_if_changed
+    write(out_dir / "summary_tracker.md", tracker_md)
+    tracker_csv = format_csv(by_tracker, _csv_columns(TRACKER_TABLE_KEYS, by_tracker))
+    write(out_dir / "summary_tracker.csv", tracker_csv)
+    write(out_dir / "summary_clip.md", format_markdown_table(by_clip, CLIP_MD_COLUMNS))
+    write(out_dir / "summary_clip.csv", format_csv(by_clip, _csv_columns(CLIP_TABLE_KEYS, by_clip)))
     logger.info("wrote summary tables of %d runs to %s", len(rows), out_dir)
     return tracker_md
 
