@@ -23,13 +23,17 @@ from pathlib import Path
 
 
 def _command(inputs: list[str], out: Path, args: argparse.Namespace) -> list[str]:
-    return [sys.executable, "-m", "flycamd", "benchmark", *inputs, "--trackers", args.trackers, "--jobs",
-            str(args.jobs), "--res", args.res, "--out", str(out), "--no-progress"]
+    # Absolute paths: the commands run in a neutral folder (see _run).
+    paths = [os.path.abspath(p) for p in inputs]
+    return [sys.executable, "-m", "flycamd", "benchmark", *paths, "--trackers", args.trackers, "--jobs",
+            str(args.jobs), "--res", args.res, "--out", str(out.resolve()), "--no-progress"]
 
 
 def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, str]:
     start = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    # Not in the caller's folder: `python -m` puts the working directory first on sys.path, so a
+    # baseline timed from inside a checkout would import that checkout instead of its own tree.
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tempfile.gettempdir())
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         sys.exit(f"benchmark failed ({proc.returncode}): {proc.stderr.strip()}")
@@ -49,6 +53,7 @@ def _updates(out: Path) -> tuple[float, int]:
 
 
 def _decode_s(inputs: list[str]) -> tuple[float, int]:
+    """Seconds to decode every frame of the clips once, and the number of frames."""
     from benchmark.datasets import resolve_inputs
 
     clips = resolve_inputs(inputs)
@@ -121,7 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{n_decoded} frames decoded in {decode_s:.2f} s ({decode_s / n_decoded * 1000:.2f} ms/frame); "
           f"{frames} frames replayed ({args.trackers} at {args.res}, --jobs {args.jobs}), "
           f"{updates_s:.2f} s inside update()")
-    runs = (("first run, facts unknown", cold_s, 2), ("first run, facts known", warm_s, 1))
+    # Charged one decoding each: a second decode to count frames (a reader that still counts when it
+    # opens a video it never saw, e.g. a FlyCam CSV clip) is part of the rest.
+    runs = (("first run, facts unknown", cold_s, 1), ("first run, facts known", warm_s, 1))
     for name, wall, decodes in runs:
         rest = wall - decodes * decode_s - updates_s
         print(f"{name:26s}: {wall:6.2f} s = {decodes} x decoding + updates + {rest:5.2f} s "

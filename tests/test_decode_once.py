@@ -39,9 +39,8 @@ def fresh_facts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def count_decodes(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Patch cv2.VideoCapture in the clip module to count full decodes (captures read past frame 1)."""
-    import benchmark.datasets.clip as clip_module
-
+    """Patch cv2.VideoCapture (the readers import cv2 when they decode) to count the frames each capture
+    reads."""
     reads: list[int] = []
     real = cv2.VideoCapture
 
@@ -61,7 +60,7 @@ def count_decodes(monkeypatch: pytest.MonkeyPatch) -> list[int]:
             reads[-1] += 1
             return self._cap.grab()
 
-    monkeypatch.setattr(clip_module.cv2, "VideoCapture", Counting)
+    monkeypatch.setattr(cv2, "VideoCapture", Counting)
     return reads
 
 
