@@ -198,11 +198,35 @@ def differing_runs(rows: Sequence[dict[str, Any]]) -> list[str]:
 def write_trajectories(out_dir: Path, result: BenchmarkResult) -> None:
     """trajectories/<clip>__<res>__<tracker>__<protocol>__<run>.csv for every run."""
     folder = out_dir / "trajectories"
+    # A trajectory file is a function of its run's cached record (its key and timing) and this code:
+    # `.keys.json` names the record each file was written from, so a cached re-run neither rewrites nor
+    # even formats them.
+    stamp_path = folder / TRAJECTORY_STAMP
+    try:
+        stamp = json.loads(stamp_path.read_text())
+        written = stamp.get("files", {}) if stamp.get("format") == _trajectory_code() else {}
+    except (OSError, ValueError, AttributeError):
+        written = {}
+    keys = {}
     for record, job in zip(result.records, result.jobs, strict=True):
+        name = f"{job.stem}.csv"
+        keys[name] = f"{record['key']} {record.get('wall_s')!r}"  # a --force re-run has new timings
+        if written.get(name) == keys[name] and (folder / name).is_file():
+            continue
         rows = record["trajectory"]
         columns = TRAJECTORY_COLUMNS + (("state", "event") if rows and len(rows[0]) == 12 else ())
-        # A cached re-run rewrites nothing: unchanged files are left alone (no fsync of each).
-        fileio.write_atomic_if_changed(folder / f"{job.stem}.csv", csv_text(columns, rows))
+        # Unchanged files are left alone (no fsync of each).
+        fileio.write_atomic_if_changed(folder / name, csv_text(columns, rows))
+    fileio.write_atomic_if_changed(stamp_path, json.dumps({"format": _trajectory_code(),
+                                                           "files": {**written, **keys}}, sort_keys=True))
+
+
+TRAJECTORY_STAMP = ".keys.json"
+
+
+def _trajectory_code() -> str:
+    """What else a trajectory file depends on: the code that formats it."""
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 
 def mean_curves(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:

@@ -8,6 +8,7 @@ only means recomputing; writes are atomic, and a concurrent writer at worst lose
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -43,17 +44,31 @@ def _load() -> dict[str, Any]:
     return _FACTS
 
 
+@functools.lru_cache(maxsize=4096)
+def _real_folder(folder: str) -> str:
+    return os.path.realpath(folder)
+
+
+def _resolved(path: Path) -> str:
+    """str(path.resolve()), with each folder resolved once (a clip of 1000 images is one folder)."""
+    full = os.path.join(_real_folder(str(path.parent)), path.name)
+    return os.path.realpath(full) if os.path.islink(full) else full
+
+
+def _key(kind: str, path: Path) -> str:
+    stat = path.stat()
+    return f"{kind}\0{_resolved(path)}\0{stat.st_size}\0{stat.st_mtime_ns}"
+
+
 def known(kind: str, path: Path) -> Any:
     """The stored value for this file while its size and mtime are unchanged, else None."""
-    stat = path.stat()
-    return _load().get(f"{kind}\0{path.resolve()}\0{stat.st_size}\0{stat.st_mtime_ns}")
+    return _load().get(_key(kind, path))
 
 
 def fact(kind: str, path: Path, compute: Callable[[], Any]) -> Any:
     """`compute()` for this file, or its stored value while the file's size and mtime are unchanged."""
     global _DIRTY
-    stat = path.stat()
-    key = f"{kind}\0{path.resolve()}\0{stat.st_size}\0{stat.st_mtime_ns}"
+    key = _key(kind, path)
     facts = _load()
     if key in facts:
         return facts[key]
