@@ -193,14 +193,17 @@ def opencv_version() -> str:
     import importlib.util
     import sys
 
-    if "cv2" not in sys.modules:
+    module = sys.modules.get("cv2")
+    if module is not None and getattr(module, "__file__", None):
+        folders = [str(Path(module.__file__).parent)]
+    else:
         spec = importlib.util.find_spec("cv2")
         folders = list(spec.submodule_search_locations or []) if spec is not None else []
-        binaries = sorted(p for folder in folders for p in Path(folder).rglob("cv2*.so"))
-        if binaries:
-            from benchmark.datasets import facts
+    binaries = sorted(p for folder in folders for p in Path(folder).rglob("cv2*.so"))
+    if binaries:  # remembered even when OpenCV is imported, for the next (cached) run
+        from benchmark.datasets import facts
 
-            return str(facts.fact("opencv_version", binaries[0], _import_opencv_version))
+        return str(facts.fact("opencv_version", binaries[0], _import_opencv_version))
     return _import_opencv_version()
 
 
