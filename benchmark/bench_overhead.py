@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -67,17 +68,21 @@ def _line(text: str, prefix: str) -> str:
 
 
 def _reruns(args: argparse.Namespace) -> int:
-    """The cached re-run alone, N times, alternating with the baseline's; one output folder and cache."""
+    """The cached re-run alone, N times, alternating with the baseline's (same runs, own output folders)."""
     trees = [("this tree", {**os.environ})]
     if args.baseline:
         trees.append(("baseline", {**os.environ, "PYTHONPATH": os.path.abspath(args.baseline)}))
     with tempfile.TemporaryDirectory(prefix="flycamd-bench-rerun-") as tmp:
-        cmd = _command(args.inputs, Path(tmp) / "out", args)
-        for _, env in trees:
-            _run(cmd, env)  # fills the cache (the first) and the facts, outputs and plots of each tree
+        # One output folder per tree (outputs that differ between trees would be redrawn every time),
+        # the runs computed once: the first tree's cache is copied into the others'.
+        cmds = [_command(args.inputs, Path(tmp) / f"out{i}", args) for i in range(len(trees))]
+        for i, (_, env) in enumerate(trees):
+            if i:
+                shutil.copytree(Path(tmp) / "out0" / "cache", Path(tmp) / f"out{i}" / "cache")
+            _run(cmds[i], env)  # fills the cache (the first), the facts, outputs and plots
         times: dict[str, list[float]] = {name: [] for name, _ in trees}
         for _ in range(args.rerun):
-            for name, env in trees:
+            for (name, env), cmd in zip(trees, cmds, strict=True):
                 times[name].append(_run(cmd, env)[0])
     for name, values in times.items():
         values.sort()
