@@ -136,3 +136,18 @@ def test_benchmark_command_decodes_once_and_remembers(tmp_path: Path, fresh_fact
     stored = json.loads(fresh_facts.read_text())
     videos = {k.split("\0")[1]: v for k, v in stored.items() if k.startswith("video")}
     assert videos == {str((good / "clip.avi").resolve()): [6, W, H, 25.0]}
+
+
+def test_saving_facts_keeps_what_another_process_saved(tmp_path: Path, fresh_facts: Path) -> None:
+    """Two benchmark processes share the facts file: the one that saves last keeps the other's entries."""
+    a, b = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.write_bytes(b"a")
+    b.write_bytes(b"bb")
+    facts.fact("n", a, lambda: 1)  # this process learns a ...
+    other = {facts._key("n", b): 2}  # ... while another one saved b
+    fresh_facts.parent.mkdir(parents=True)
+    fresh_facts.write_text(json.dumps(other))
+    facts.save()
+    saved = json.loads(fresh_facts.read_text())
+    assert saved == {facts._key("n", a): 1, facts._key("n", b): 2}
+    assert facts.known("n", b) == 2

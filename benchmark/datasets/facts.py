@@ -3,7 +3,8 @@
 Opening a clip decodes its video to count the frames and hashes its files; both take seconds on long
 clips and give the same answer until the file changes, so a repeated benchmark reads them from
 `$FLYCAMD_CACHE_DIR/file-facts.json` (default `~/.cache/flycamd/`). A missing or unreadable cache file
-only means recomputing; writes are atomic, and a concurrent writer at worst loses an entry.
+only means recomputing; writes are atomic and merge with what another process saved meanwhile (two
+writers at the same instant can still lose one entry, which costs only a recount).
 """
 
 from __future__ import annotations
@@ -32,15 +33,18 @@ def cache_file() -> Path:
     return Path(root) / "file-facts.json"
 
 
+def _read() -> dict[str, Any]:
+    try:
+        facts = json.loads(cache_file().read_text())
+    except (OSError, ValueError):
+        return {}
+    return facts if isinstance(facts, dict) else {}
+
+
 def _load() -> dict[str, Any]:
     global _FACTS
     if _FACTS is None:
-        try:
-            _FACTS = json.loads(cache_file().read_text())
-            if not isinstance(_FACTS, dict):
-                _FACTS = {}
-        except (OSError, ValueError):
-            _FACTS = {}
+        _FACTS = _read()
     return _FACTS
 
 
@@ -85,6 +89,11 @@ def save() -> None:
     global _DIRTY
     if not _DIRTY or _FACTS is None:
         return
+    merged = {**_read(), **_FACTS}  # keep what other processes saved since this one loaded
+    if len(merged) > MAX_ENTRIES:
+        merged = dict(_FACTS)
+    _FACTS.clear()
+    _FACTS.update(merged)
     try:
         fileio.write_atomic(cache_file(), json.dumps(_FACTS, separators=(",", ":")))
     except OSError as exc:
