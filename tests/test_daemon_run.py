@@ -313,8 +313,9 @@ def _wait_new_pid(d: Daemon, name: str, old_pid: int) -> dict:
 
 
 def test_sigkill_of_tracker_and_detector_is_survived(daemons, tmp_path, data_dir, models_dir):
-    """UAV123 person12 (1280x720, 10 fps): kill the tracker, then the detector; both come back and the
-    person is tracked again (via a new detection) until the clip ends with exit code 0."""
+    """UAV123 person12 (1280x720, 10 fps): kill the tracker, then the detector; both come back, the new
+    tracker resumes the customer from its predecessor's last record (not "the most confident person"),
+    and the person stays tracked from the restart until the clip ends with exit code 0."""
     clip = data_dir / "seedfmt" / "Person12.mp4"
     gt = read_seedfmt_gt(data_dir / "seedfmt" / "Person12.csv", 1280, 720)
     config = write_config(
@@ -334,6 +335,7 @@ metrics:
     d.wait_port()
     health = d.wait_health(lambda h: h["frames_tracked"] >= 30)
     tracker_pid = health["children"]["tracker"]["pid"]
+    killed_ts = time.monotonic()  # the capture stamps frames with the same clock
     os.kill(tracker_pid, signal.SIGKILL)
     health = _wait_new_pid(d, "tracker", tracker_pid)
     killed_at = health["frames_tracked"]
@@ -344,12 +346,20 @@ metrics:
     code, body = d.get("/metrics")
     assert d.metric(body, "flycamd_process_restarts_total", 'process="tracker"') == 1.0
     assert d.metric(body, "flycamd_process_restarts_total", 'process="detector"') == 1.0
+    resumes = d.metric(body, "flycamd_reinitialisations_total", 'reason="resume"')
     assert d.wait_exit(60) == 0, d.log()
     assert not pid_alive(tracker_pid) and not pid_alive(detector_pid)
     log_text = d.log()
     assert "tracker died" in log_text and "detector died" in log_text
-    assert re.search(r"re-initialised \((lost|start)\)", log_text), "no re-initialisation after the restart"
     rows = read_track_log(log)
+    # Every frame the new tracker took (captured after the kill) is on the customer, from the first.
+    after = [r for r in rows if float(r["capture_ts"]) > killed_ts and int(r["frame"]) in gt]
+    on_target = [r for r in after if row_box(r) is not None and row_box(r).iou(gt[int(r["frame"])]) >= 0.3]
+    assert len(after) >= 20 and len(on_target) >= 0.8 * len(after), (len(on_target), len(after))
+    first = after[:5]
+    assert all(row_box(r) is not None and row_box(r).iou(gt[int(r["frame"])]) >= 0.3 for r in first), first
+    assert re.search(r"tracker restarted: resuming the target from frame \d+", log_text), log_text
+    assert resumes == 1.0
     late = [r for r in rows if int(r["frame"]) >= 120 and int(r["frame"]) in gt]
     good = [r for r in late if row_box(r) is not None and row_box(r).iou(gt[int(r["frame"])]) >= 0.3]
     assert len(good) >= 0.5 * len(late), (len(good), len(late))

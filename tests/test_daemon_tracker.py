@@ -17,6 +17,7 @@ from flycamd import trackers
 from flycamd.config import replace_path
 from flycamd.core import Box, TrackState
 from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer, DetectionRequest
+from flycamd.daemon.records import RecordBoard, resume_selection
 from flycamd.daemon.ring import FrameRing
 from flycamd.daemon.settings import DaemonConfig
 from flycamd.daemon.tracker import ANSWER_MAILBOX, REQUEST_MAILBOX, TrackerLoop
@@ -180,6 +181,40 @@ def test_a_restarted_tracker_ignores_the_initial_box_and_keeps_the_last_box(clip
     record = second.step(0.5)
     assert record.state == TrackState.SEARCHING and record.box is None
     assert second.last_box == last and second.ever_tracked
+
+
+def test_a_restarted_tracker_resumes_the_last_good_track_on_its_frame(clip, ring):
+    """The supervisor hands a restarted tracker its predecessor's newest record (box and frame) as a
+    `resume` selection: it initialises on that frame and catches up, i.e. it keeps the same person."""
+    frames, gt = clip
+    cfg = _cfg(tracker__initial_box=list(gt[1].to_relative(320, 240)))
+    board = RecordBoard(ring)
+    first = TrackerLoop(cfg, ring, board.post)
+    for i in range(1, 6):
+        _feed(ring, frames, i)
+        last = first.step(0.5)
+    assert last.state == TrackState.TRACKING and last.frame_index == 5
+    died_at = time.monotonic()  # the tracker dies here
+    assert resume_selection(ring, died_at + 5.0) is None  # a record older than a second: no resume
+    selection = resume_selection(ring, died_at)
+    assert selection[0] == "resume" and selection[2] == 5
+    selections: queue.Queue = queue.Queue()
+    selections.put(selection)
+    second = TrackerLoop(cfg, ring, board.post, selections)
+    _feed(ring, frames, 15)  # frames went by while the new process started
+    record = second.step(0.5)
+    assert record.frame_index == 15 and record.state == TrackState.TRACKING
+    resumed = Box.from_relative(*selection[1], 320, 240)
+    assert record.box == _plain(frames, resumed, 5, 15)
+    assert record.box.iou(gt[15]) > 0.5
+    # The frames that came during the catch-up are taken one by one (not skipped to the newest).
+    _feed(ring, frames, 19)
+    assert [second.step(0.5).frame_index for _ in range(4)] == [16, 17, 18, 19]
+    # A record that was not tracking hands nothing over.
+    second.run.select(("stop",))
+    _feed(ring, frames, 20)
+    second.step(0.5)
+    assert resume_selection(ring, time.monotonic()) is None
 
 
 def test_the_initial_box_refers_to_frame_1_even_when_the_tracker_starts_later(clip, ring):

@@ -13,6 +13,7 @@ from typing import Any
 from flycamd.daemon import metrics
 from flycamd.daemon.children import Child, ChildSet, reader
 from flycamd.daemon.process import MP
+from flycamd.daemon.records import resume_selection
 from flycamd.daemon.recordsink import RecordSink
 from flycamd.daemon.ring import (
     FRAMES_READ,
@@ -62,6 +63,7 @@ class Pipeline:
         self.sink, self.relay, self.stop_flag, self.log_level = sink, relay, stop_flag, log_level
         self.ring: FrameRing | None = None
         self.children: ChildSet | None = None
+        self._resume: tuple | None = None  # the dead tracker's last good track, for its successor
 
     # --- start / stop --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -168,6 +170,9 @@ class Pipeline:
             selections.cancel_join_thread()  # we write it; a dead reader must not hold up our exit
             child.channels = {"records": records, "selections": selections}
             reader(records, retired, self.sink)
+            if self._resume is not None:  # a restart: the new tracker resumes the customer first
+                selections.put_nowait(self._resume)
+                self._resume = None
             return (self.cfg, spec, records, selections)
         if child.name == "control":
             selections = MP.Queue(SELECTIONS_QUEUE_SIZE)
@@ -178,6 +183,8 @@ class Pipeline:
     def _on_child_death(self, child: Child) -> None:
         if child.name == "control" and self.relay is not None:
             self.relay.child_gone()  # at once, not only after the dead-man delay
+        if child.name == "tracker" and self.ring is not None:
+            self._resume = resume_selection(self.ring, time.monotonic())
 
     def _finished_normally(self, child: Child) -> bool:
         assert self.ring is not None

@@ -12,9 +12,10 @@ import math
 import queue
 
 from flycamd.core import Box, TrackRecord, TrackState
-from flycamd.daemon.ring import FrameRing, Mailbox
+from flycamd.daemon.ring import LAST_TRACK_NS, FrameRing, Mailbox
 
 RECORD_MAILBOX = 5  # mailbox number in the ring header (0, 1: detector; 2: last box)
+RESUME_MAX_AGE_S = 1.0  # a restarted tracker resumes a track published at most this long before the death
 _STATES = (TrackState.SEARCHING, TrackState.TRACKING, TrackState.LOST)
 _CODES = {s: i for i, s in enumerate(_STATES)}
 
@@ -82,3 +83,19 @@ class RecordBoard:
             raise queue.Empty
         self._taken = record.frame_index
         return record
+
+
+def resume_selection(ring: FrameRing, now_s: float, max_age_s: float = RESUME_MAX_AGE_S) -> tuple | None:
+    """The selection that hands a restarted tracker its predecessor's target, or None.
+
+    ('resume', (rx, ry, rw, rh), frame_index) from the newest record if it was tracking with a box and
+    was published at most `max_age_s` before `now_s` (monotonic seconds, the tracker's death); an old or
+    not-tracking record gives None (the new tracker then re-acquires as before)."""
+    record = RecordBoard(ring).newest()
+    if record is None or record.state != TrackState.TRACKING or record.box is None:
+        return None
+    if record.width <= 0 or record.height <= 0:
+        return None
+    if now_s - int(ring.meta[LAST_TRACK_NS]) / 1e9 > max_age_s:
+        return None
+    return ("resume", record.box.to_relative(record.width, record.height), record.frame_index)

@@ -101,6 +101,10 @@ class TrackerLoop:
         )
         self.run.on_state = self._publish_state
         self.last_index = int(ring.meta[CONSUMED])
+        # After a restarted tracker resumed its predecessor's track (initialised on an old frame and
+        # caught up), the frames that arrived during the catch-up are taken one by one, at most
+        # `reinit.max_catchup_frames` of them: skipping them could lose a fast-moving target at once.
+        self._drain = 0
         self._fps_count, self._fps_t0 = 0, clock()
         self._publish_state(self.run.state)
 
@@ -146,7 +150,9 @@ class TrackerLoop:
                 return
 
     def _next_index(self, timeout_s: float) -> int | None:
-        if self.lossless:
+        draining = self._drain > 0 and self.ring.latest > self.last_index + 1
+        self._drain = self._drain - 1 if draining else 0
+        if self.lossless or draining:
             found = self.ring.wait_newer(self.last_index, timeout_s, self.frames_bell)
             return None if found is None else self.last_index + 1
         return self.ring.wait_newer(self.last_index, timeout_s, self.frames_bell)
@@ -180,7 +186,10 @@ class TrackerLoop:
             if result is None:
                 result = self.run.process(index, frame).result
         else:
-            result = self.run.process(index, frame).result
+            step = self.run.process(index, frame)
+            result = step.result
+            if step.event == "init:resume":
+                self._drain = self.cfg.reinit.max_catchup_frames
         box = self.run.finish(index, result)
         if box is not None:
             self.last_box_mailbox.post([box.x, box.y, box.w, box.h])

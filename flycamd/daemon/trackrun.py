@@ -139,7 +139,8 @@ class TrackRun:
 
     # --- one frame -----------------------------------------------------------------------------
     def select(self, selection: tuple) -> None:
-        """Queue a ground-station message: ('select', (rx, ry, rw, rh)[, frame_index]) or ('stop',)."""
+        """Queue a ground-station message: ('select', (rx, ry, rw, rh)[, frame_index]) or ('stop',);
+        or the supervisor's ('resume', (rx, ry, rw, rh), frame_index) for a restarted tracker."""
         self.pending_selection = selection
 
     def process(self, index: int, frame: np.ndarray) -> Step:
@@ -205,8 +206,25 @@ class TrackRun:
             if on < index:
                 return self._init_compensated(on, box, index, frame, "select")
             return self._init_on(frame, box, "select")
+        if selection and selection[0] == "resume" and len(selection) > 2:
+            return self._resume_track(selection, index, frame)
         logger.warning("ignoring unknown selection message %r", selection)
         return None
+
+    def _resume_track(self, selection: tuple, index: int, frame: np.ndarray) -> TrackResult | None:
+        """The predecessor's last good track (box on its frame): the same target, not a new one.
+
+        Initialised on that frame and caught up while the ring still holds it, else on the newest
+        frame; the box also gates the next acquisition."""
+        rx, ry, rw, rh = (float(v) for v in selection[1])
+        box = Box.from_relative(rx, ry, rw, rh, frame.shape[1], frame.shape[0])
+        on = min(int(selection[2]), index)
+        logger.info("tracker restarted: resuming the target from frame %d", on)
+        self.last_box = box
+        self.initial_box = None
+        if on < index:
+            return self._init_compensated(on, box, index, frame, "resume", self.max_catchup_lag)
+        return self._init_on(frame, box, "resume")
 
     def _init_on(self, frame: np.ndarray, box: Box, reason: str) -> TrackResult | None:
         clipped = box.clipped(frame.shape[1], frame.shape[0])
