@@ -211,8 +211,14 @@ def test_zero_rates_within_100ms_of_stop(make_rig):
     last = rig.pitchyaw_from_us()[-1][1]
     assert abs(last.yaw_rate) > 0.01  # still turning toward the target
     t_stop = rig.stop()
-    after = rig.pitchyaw_from_us(since=t_stop)
-    zeros = [t for t, m in after if m.pitch_rate == 0.0 and m.yaw_rate == 0.0]
+    # The fake autopilot stamps each message on arrival; give its receive thread time to take the last ones.
+    deadline = time.monotonic() + 1.0
+    while True:
+        after = rig.pitchyaw_from_us(since=t_stop)
+        zeros = [t for t, m in after if m.pitch_rate == 0.0 and m.yaw_rate == 0.0]
+        if zeros or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
     assert zeros, "no zero-rate command after stop"
     assert zeros[0] - t_stop < 0.1, zeros[0] - t_stop
     assert after[-1][1].yaw_rate == 0.0  # the last word is zero
