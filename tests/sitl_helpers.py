@@ -131,3 +131,25 @@ def figure(name: str, value: float | str, unit: str = "") -> None:
     """Print one measured figure (collected for the README table: pytest -s)."""
     text = f"{value:.3f}" if isinstance(value, float) else str(value)
     print(f"\nFIGURE {name}: {text}{(' ' + unit) if unit else ''}", flush=True)
+
+
+def no_traceback(daemon: Daemon) -> None:
+    """The daemon's log holds no Python traceback."""
+    assert "Traceback" not in daemon.log(), daemon.log()[-4000:]
+
+
+def check_turns_then_stops_on_sigterm(mon, daemon: Daemon, t_start: float, label: str) -> None:
+    """The gimbal turned right and up toward the target (right of and above the centre); after SIGTERM it
+    moves no more than 0.5 deg from 0.1 s to 1.0 s later; FIGURE lines for the README table."""
+    got = mon.gimbal(t_start)
+    assert got[-1][1] > 4.0  # pan / yaw right: the target is right of centre
+    assert max(s[2] for s in got) > 0.5  # tilt / pitch up: the target is above the centre
+    time.sleep(0.5)
+    t_term = time.monotonic()
+    assert stop_daemon(daemon, signal.SIGTERM) == 0
+    time.sleep(1.0)
+    after = mon.motion(t_term + 0.1, t_term + 1.0)
+    figure(f"{label} SIGTERM: motion 0.1-1.0 s after", after, "deg")
+    figure(f"{label} SIGTERM: settled after", settle_time(mon.gimbal(t_term - 0.1), t_term), "s")
+    assert after < 0.5, f"the gimbal moved {after:.2f} deg after SIGTERM + 0.1 s"
+    no_traceback(daemon)

@@ -17,10 +17,12 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_turns_then_stops_on_sigterm,
     commands,
     control_pid,
     daemon_config,
     figure,
+    no_traceback,
     settle_time,
     start_daemon,
     stop_daemon,
@@ -67,27 +69,12 @@ def _run(sitl, mode: str, **sections):
     return daemon, t_start
 
 
-def _no_traceback(daemon) -> None:
-    assert "Traceback" not in daemon.log(), daemon.log()[-4000:]
-
-
 @pytest.mark.parametrize("mode", ["gimbal_rate", "gimbal_angle"])
 def test_turns_toward_the_target_and_stops_on_sigterm(sitl, mode):
     mon = sitl["monitor"]
     daemon, t_start = _run(sitl, mode)
     try:
-        got = mon.gimbal(t_start)
-        assert got[-1][1] > 4.0  # pan right: the target is right of centre
-        assert max(s[2] for s in got) > 0.5  # tilt up: the target is above the centre
-        time.sleep(0.5)
-        t_term = time.monotonic()
-        assert stop_daemon(daemon, signal.SIGTERM) == 0
-        time.sleep(1.0)
-        after = mon.motion(t_term + 0.1, t_term + 1.0)
-        figure(f"ardupilot {mode} SIGTERM: motion 0.1-1.0 s after", after, "deg")
-        figure(f"ardupilot {mode} SIGTERM: settled after", settle_time(mon.gimbal(t_term - 0.1), t_term), "s")
-        assert after < 0.5, f"the gimbal moved {after:.2f} deg after SIGTERM + 0.1 s"
-        _no_traceback(daemon)
+        check_turns_then_stops_on_sigterm(mon, daemon, t_start, f"ardupilot {mode}")
     finally:
         stop_daemon(daemon, signal.SIGKILL)
 
@@ -111,7 +98,7 @@ def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(sitl):
         figure("ardupilot gimbal_rate SIGKILL control: motion 0.3-2.5 s after", after, "deg")
         assert after < 0.5, f"still turning {after:.2f} deg after the kill + 0.3 s"
         assert "zero gimbal rate sent" in daemon.log()
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)
 
@@ -166,7 +153,7 @@ def test_angle_mode_across_the_yaw_seam_holds_at_the_limit(sitl):
         assert max(steps) < 5.0 and max(yaws) <= 180.0 + 1e-3  # float32 on the wire
         # Pitch: the target stays above the centre, the command stops at the mount's +20 deg limit.
         assert 19.0 < max(pitches) <= 20.0 + 1e-3
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGKILL)
 
@@ -239,6 +226,6 @@ def test_vehicle_yaw_in_guided_flight_turns_toward_the_target_and_stops_when_con
         # The copter decelerates (and settles back a few degrees) by itself; it must not keep turning.
         assert after[i_peak][0] - t_kill < 1.0 and late_rate < 2.0, [round(y, 1) for y in unwrapped[::3]]
         assert "zero vehicle yaw rate sent" in daemon.log()
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)

@@ -19,10 +19,12 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_turns_then_stops_on_sigterm,
     commands,
     control_pid,
     daemon_config,
     figure,
+    no_traceback,
     settle_time,
     start_daemon,
     stop_daemon,
@@ -69,27 +71,12 @@ def _run(px4, mode: str, **sections):
     return daemon, t_start
 
 
-def _no_traceback(daemon) -> None:
-    assert "Traceback" not in daemon.log(), daemon.log()[-4000:]
-
-
 @pytest.mark.parametrize("mode", ["gimbal_rate", "gimbal_angle"])
 def test_turns_toward_the_target_and_stops_on_sigterm(px4, mode):
     mon = px4["monitor"]
     daemon, t_start = _run(px4, mode)
     try:
-        got = mon.gimbal(t_start)
-        assert got[-1][1] > 4.0  # yaw right: the target is right of centre
-        assert max(s[2] for s in got) > 0.5  # pitch up: the target is above the centre
-        time.sleep(0.5)
-        t_term = time.monotonic()
-        assert stop_daemon(daemon, signal.SIGTERM) == 0
-        time.sleep(1.0)
-        after = mon.motion(t_term + 0.1, t_term + 1.0)
-        figure(f"px4 {mode} SIGTERM: motion 0.1-1.0 s after", after, "deg")
-        figure(f"px4 {mode} SIGTERM: settled after", settle_time(mon.gimbal(t_term - 0.1), t_term), "s")
-        assert after < 0.5, f"the gimbal moved {after:.2f} deg after SIGTERM + 0.1 s"
-        _no_traceback(daemon)
+        check_turns_then_stops_on_sigterm(mon, daemon, t_start, f"px4 {mode}")
     finally:
         stop_daemon(daemon, signal.SIGKILL)
 
@@ -115,7 +102,7 @@ def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(px4):
         figure("px4 gimbal_rate SIGKILL control: motion 0.3-2.5 s after", after, "deg")
         assert rate_before > 5.0
         assert after < 0.5, f"still turning {after:.2f} deg after the kill + 0.3 s"
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)
 
@@ -167,7 +154,7 @@ def test_angle_mode_commands_stay_continuous_across_the_yaw_seam(px4):
         figure("px4 seam: largest step between yaw commands", max(steps), "deg")
         assert max(steps) < 5.0
         assert not commands(tlog, ("GIMBAL_MANAGER_SET_PITCHYAW",)), "PX4 ignores SET_PITCHYAW"
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGKILL)
 
@@ -262,6 +249,6 @@ def test_vehicle_yaw_in_offboard_flight_turns_toward_the_target_and_stops_when_c
         # PX4 flies the dead-man zero until its offboard-loss failsafe (COM_OBL_RC_ACT: Hold) takes over.
         assert stopped < 1.5 and late_rate < 2.0, [round(y, 1) for y in unwrapped[::3]]
         assert "zero vehicle yaw rate sent" in daemon.log()
-        _no_traceback(daemon)
+        no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)
