@@ -74,6 +74,14 @@ reinit:
   crop_scale: 6.0
   # after a loss, the acquisition gate and crop grow by this fraction of their size per second (>= 0.0; <= 100.0)
   gate_growth_per_s: 0.5
+  # the tracker compares its box with a grey-level template of the target (several views, learnt while the detector confirms the track) on every frame; a box unlike it asks the detector at once, misses then count towards absence, and an absent target is tracked on unseen until it looks like itself again or the detector finds it there (README: more absent frames without a box, fewer covered frames; false: the detector's colour check alone, and a loss drops the tracker)
+  patch_check: false
+  # a box is unlike the target when its template distance exceeds the mean of the distances seen on confirmed frames by this many standard deviations (>= 0.0; <= 100.0)
+  patch_sd: 3.0
+  # ... and also exceeds this distance (1 - normalised cross-correlation) (>= 0.0; <= 2.0)
+  patch_floor: 0.3
+  # a target whose threshold comes out above this distance varies too much for the grey template to tell it from anything else: the template is then no evidence (>= 0.0; <= 2.0)
+  patch_ceiling: 0.6
 # process supervision
 supervisor:
   # restarts allowed within restart_window_s before the daemon exits non-zero (>= 0; <= 1000)

@@ -6,6 +6,7 @@
 - `Verification`: when to ask the detector to check a track, and what its answer means: a detector
   miss never ends a confident track; only a confident detection that disagrees re-initialises; a
   sustained, detector-confirmed absence (several misses while the tracker is not confident) loses it.
+- `PatchTemplate`: does the tracked box still look like the target (grey-level views, self-calibrated)?
 - `CatchUp`: initialise on the (old) frame a detection answers for and fast-forward to the newest.
 
 Each piece is plain data + a decision; the loop (`flycamd.daemon.trackrun.TrackRun`) wires them.
@@ -128,6 +129,7 @@ class Verification:
         self.disagreements = 0
         self.misses = 0
         self.seen = False  # the detector has confirmed this target at least once: its misses mean something
+        self.counted_ts = 0.0  # when a disagreement last counted: at most one per interval
 
     def new_target(self) -> None:
         """A new target was selected: what the detector saw of the old one no longer counts."""
@@ -136,6 +138,7 @@ class Verification:
     def reset(self, now: float) -> None:
         """A fresh track: counts cleared, first check after one interval."""
         self.disagreements = self.misses = 0
+        self.counted_ts = now
         self.schedule(now)
 
     def schedule(self, now: float, soon: bool = False) -> None:
@@ -151,18 +154,24 @@ class Verification:
         return score is not None and score >= self.s.confident_score
 
     def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
-              score: float | None, track_distance: float = -1.0, target_distance: float = -1.0) -> Verdict:
+              score: float | None, track_distance: float = -1.0, target_distance: float = -1.0,
+              track_unlike: bool | None = None, now: float | None = None) -> Verdict:
         """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
 
-        `track_distance`: the tracked box's appearance distance to the target's template (-1: unknown);
+        `track_distance`: the tracked box's colour distance to the target's template (-1: unknown);
         a miss on a box that still looks like the target is the detector's failure, not an absence.
+        `track_unlike`: the tracker's own grey-level template check (`PatchTemplate`) of the tracked
+        box on the checked frame; a miss counts when either template finds the box unlike. `now`: the
+        check's time; checks asked for early (a box unlike the target) confirm an absence quickly, but a
+        disagreement counts at most once per `verify_interval_s`, as with regular checks only.
         """
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
-            # Unknown appearance (-1: nothing learnt, e.g. a restarted detector) is no evidence either.
-            looks_like = track_distance <= self.s.appearance_max_distance
+            # Either template may show the box on something else; unknown appearance (-1: nothing
+            # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
+            looks_like = track_unlike is not True and track_distance <= self.s.appearance_max_distance
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
@@ -185,11 +194,122 @@ class Verification:
         if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
             return Verdict(KEEP, "verify:lookalike")
+        if now is not None and now - self.counted_ts < self.s.verify_interval_s:
+            return Verdict(KEEP, "verify:disagree")  # an early check: it does not count
+        if now is not None:
+            self.counted_ts = now
         self.disagreements += 1
         if self.disagreements < self.s.verify_failures:
             return Verdict(KEEP, "verify:disagree")
         self.disagreements = 0
         return Verdict(REINIT, "verify:disagree")
+
+
+class PatchTemplate:
+    """A grey-level, multi-view template of the target, checked on every frame in the tracker process.
+
+    A view is the box's pixels in grey, resized to `SIZE`, zero-mean and unit-norm; a box's distance is
+    1 - its best normalised cross-correlation with the views (0 = identical, 1 = unrelated, up to 2).
+    What counts as unlike the target is calibrated on the target itself: distances measured just before
+    each confirmed view was learnt (and on the first frames after a selection) give a mean and spread,
+    and a box is `unlike` when its distance exceeds mean + `sd` x spread and `floor`. So a target whose
+    appearance changes a lot (a biker in a jump) gets a loose threshold, a steady one (a car) a tight
+    one. Cheap (well under a millisecond): it works where the colour histogram cannot (grey footage)
+    and in between detections, which is what lets misses mean absence quickly. A threshold above
+    `ceiling` means the template is no evidence for this target (`unlike` answers None).
+    """
+
+    SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
+    MAX_VIEWS = 8
+    MAX_NORMAL = 20
+    MIN_NORMAL = 3
+    WARMUP_FRAMES = 5  # frames after a selection taken as the target's own look
+    MIN_INSIDE = 0.9  # a box less inside the frame than this (leaving it, say) is not compared
+
+    def __init__(self, sd: float, floor: float, ceiling: float = 1.0) -> None:
+        self.sd = sd
+        self.floor = floor
+        self.ceiling = ceiling
+        self.views: list[np.ndarray] = []
+        self.normal: list[float] = []
+        self.warmup = 0
+        self._next_slot = 1
+
+    def reset(self) -> None:
+        """A new target: forget every view."""
+        self.views, self.normal, self.warmup, self._next_slot = [], [], 0, 1
+
+    @classmethod
+    def patch(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
+        """The box's normalised grey patch, or None if too little of it is inside the frame."""
+        import cv2
+
+        clipped = box.clipped(frame.shape[1], frame.shape[0])
+        if clipped is None or clipped.w < 3 or clipped.h < 3 or clipped.area < cls.MIN_INSIDE * box.area:
+            return None  # mostly outside the frame: a part of the target is not the target's look
+        x, y, w, h = clipped.to_cv()
+        crop = frame[y : y + h, x : x + w]
+        grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
+        v = cv2.resize(grey, cls.SIZE, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+        v -= v.mean()
+        norm = float(np.linalg.norm(v))
+        return v / norm if norm > 1e-6 else None
+
+    def distance(self, frame: np.ndarray, box: Box) -> float | None:
+        """1 - best correlation with a view; None while nothing is learnt or the patch is flat."""
+        if not self.views:
+            return None
+        v = self.patch(frame, box)
+        if v is None:
+            return None
+        return 1.0 - max(float(view @ v) for view in self.views)
+
+    def start(self, frame: np.ndarray, box: Box) -> None:
+        """A selected target: its first view, and the next frames count as its normal look."""
+        self.reset()
+        self.learn(frame, box, None)
+        self.warmup = self.WARMUP_FRAMES
+
+    def observe(self, distance: float | None) -> None:
+        """A tracked frame's distance; right after a selection it calibrates the threshold."""
+        if self.warmup > 0 and distance is not None:
+            self.warmup -= 1
+            self._add_normal(distance)
+
+    def learn(self, frame: np.ndarray, box: Box, distance: float | None) -> None:
+        """A confirmed box: `distance` (measured before) calibrates, its patch becomes a view."""
+        if distance is not None:
+            self._add_normal(distance)
+        v = self.patch(frame, box)
+        if v is None:
+            return
+        if len(self.views) < self.MAX_VIEWS:
+            self.views.append(v)
+        else:  # the first view (the selection) is kept; the others are replaced in turn
+            self.views[self._next_slot] = v
+            self._next_slot = 1 + self._next_slot % (self.MAX_VIEWS - 1)
+
+    def _add_normal(self, distance: float) -> None:
+        self.normal.append(distance)
+        del self.normal[: -self.MAX_NORMAL]
+
+    def threshold(self) -> float | None:
+        """The distance above which a box is unlike the target (None until calibrated)."""
+        if len(self.normal) < self.MIN_NORMAL:
+            return None
+        a = np.asarray(self.normal)
+        return max(self.floor, float(a.mean() + self.sd * a.std()))
+
+    def unlike(self, distance: float | None) -> bool | None:
+        """True / False: the box is unlike / like the target; None: no evidence either way.
+
+        A target whose own look varies so much that the threshold passes `ceiling` (legs swinging in
+        a small patch, a rider in a jump) gives no evidence: the template cannot tell it from others.
+        """
+        thr = self.threshold()
+        if thr is None or distance is None or thr > self.ceiling:
+            return None
+        return distance > thr
 
 
 Frames = Callable[[int], np.ndarray | None]  # frame by 1-based index, or None if gone

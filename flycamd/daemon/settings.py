@@ -216,6 +216,32 @@ class ReinitSettings:
         min=0.0,
         max=100.0,
     )
+    patch_check: bool = opt(
+        False,
+        "the tracker compares its box with a grey-level template of the target (several views, learnt "
+        "while the detector confirms the track) on every frame; a box unlike it asks the detector at "
+        "once, misses then count towards absence, and an absent target is tracked on unseen until it "
+        "looks like itself again or the detector finds it there (README: more absent frames without a "
+        "box, fewer covered frames; false: the detector's colour check alone, and a loss drops the "
+        "tracker)",
+    )
+    patch_sd: float = opt(
+        3.0,
+        "a box is unlike the target when its template distance exceeds the mean of the distances seen "
+        "on confirmed frames by this many standard deviations",
+        min=0.0,
+        max=100.0,
+    )
+    patch_floor: float = opt(
+        0.3, "... and also exceeds this distance (1 - normalised cross-correlation)", min=0.0, max=2.0
+    )
+    patch_ceiling: float = opt(
+        0.6,
+        "a target whose threshold comes out above this distance varies too much for the grey template "
+        "to tell it from anything else: the template is then no evidence",
+        min=0.0,
+        max=2.0,
+    )
 
     def validate(self) -> None:
         """Nothing cross-field yet; bounds are per key."""

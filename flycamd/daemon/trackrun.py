@@ -38,6 +38,7 @@ from flycamd.daemon.policy import (
     REINIT,
     Acquisition,
     LossPolicy,
+    PatchTemplate,
     TrackCheck,
     Verification,
     catch_up,
@@ -48,6 +49,7 @@ logger = logging.getLogger(__name__)
 
 SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
 HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
+RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the target again
 
 
 class DetectorLink(Protocol):
@@ -121,10 +123,16 @@ class TrackRun:
         self.loss = LossPolicy(r.failure_frames)
         self.acquisition = Acquisition(SEARCH_INTERVAL_S, r.full_frame_every)
         self.verification = Verification(r)
+        self.patches = PatchTemplate(r.patch_sd, r.patch_floor, r.patch_ceiling) if r.patch_check else None
         self.state = TrackState.SEARCHING
         self.tracker: Any = None
         self.paused = not r.auto_acquire  # true after a ground-station "stop"
-        self.history: OrderedDict[int, tuple[Box | None, float | None]] = OrderedDict()
+        # frame -> (published box, tracker score, the box's template distance)
+        self.history: OrderedDict[int, tuple[Box | None, float | None, float | None]] = OrderedDict()
+        self._distance: float | None = None  # this frame's template distance
+        # While the target is absent the tracker keeps running unseen: frame -> its box (None: not hidden)
+        self.hidden: OrderedDict[int, Box] | None = None
+        self._like_run = 0
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -147,7 +155,14 @@ class TrackRun:
         """Track frame `index` (1-based): selections, answers, the tracker update."""
         self.last_index = index
         self._event = ""
+        self._distance = None
         result = self._process(index, frame)
+        if self.patches is not None and self.state == TrackState.TRACKING and result is not None \
+                and result.has_hypothesis:
+            self._distance = self.patches.distance(frame, result.box)
+            self.patches.observe(self._distance)
+            if self.patches.unlike(self._distance):  # ask the detector now rather than at the interval
+                self.verification.schedule(self.clock(), soon=True)
         return Step(result, self.state, self._event)
 
     def _process(self, index: int, frame: np.ndarray) -> TrackResult | None:
@@ -176,7 +191,50 @@ class TrackRun:
         start = time.perf_counter()
         result = self.tracker.update(frame)
         metrics.TRACKER_UPDATE.observe(time.perf_counter() - start)
+        if self.hidden is not None:
+            return self._hidden_update(index, frame, result)
         return self._checked(result, width, height)
+
+    # --- absence: the tracker runs on, unseen ----------------------------------------------------
+    def _hide(self) -> None:
+        """The target is absent: publish no box, keep the tracker running (the target may walk back
+        into it), and ask the detector to find it again."""
+        if self.patches is None:
+            self._lose("absent")
+            return
+        logger.info("target absent at frame %d: tracking on unseen", self.last_index)
+        metrics.TRACK_FAILURES.labels(cause="absent").inc()
+        self.acquisition.reset(self.clock())
+        self.pending = None
+        self.hidden, self._like_run = OrderedDict(), 0
+        self._set_state(TrackState.LOST, "verify:absent")
+
+    def _hidden_update(self, index: int, frame: np.ndarray, result: TrackResult) -> TrackResult:
+        """One unseen update: shown again once the box looks like the target on `RECOVER_FRAMES`."""
+        hidden = self.hidden
+        assert hidden is not None and self.patches is not None
+        if self.check.cause(result, frame.shape[1], frame.shape[0]) is not None:
+            self._like_run = 0
+            if self.loss.on_failure():
+                self._lose("tracker")
+            return TrackResult(None, False, result.confidence, result.seconds)
+        self.loss.reset()
+        hidden[index] = result.box
+        while len(hidden) > HISTORY_FRAMES:
+            hidden.popitem(last=False)
+        unlike = self.patches.unlike(self.patches.distance(frame, result.box))
+        self._like_run = self._like_run + 1 if unlike is False else 0
+        if self._like_run >= RECOVER_FRAMES:
+            self._unhide("recovered:template")
+            return result
+        return TrackResult(None, False, result.confidence, result.seconds)
+
+    def _unhide(self, event: str) -> None:
+        logger.info("frame %d: the target is back (%s)", self.last_index, event)
+        self.hidden, self._like_run = None, 0
+        self.loss.reset()
+        self.verification.reset(self.clock())
+        self._set_state(TrackState.TRACKING, event)
 
     def start(self, index: int, frame: np.ndarray, box: Box, reason: str = "select") -> Step:
         """Initialise on frame `index` with a pixel box now (a selection without the message queue)."""
@@ -234,7 +292,15 @@ class TrackRun:
         self.tracker = self.make_tracker()
         self.tracker.init(frame, clipped)
         self._now_tracking(reason)
+        self._template_on_init(reason, frame, clipped)
         return TrackResult(clipped, True, None)
+
+    def _template_on_init(self, reason: str, frame: np.ndarray, box: Box | None) -> None:
+        """A selection starts the grey template afresh; a re-acquisition keeps the target's."""
+        if self.patches is None or box is None:
+            return
+        if reason in ("select", "initial_box", "start") or not self.patches.views:
+            self.patches.start(frame, box)
 
     def _now_tracking(self, reason: str) -> None:
         metrics.REINITS.labels(reason=reason).inc()
@@ -243,6 +309,7 @@ class TrackRun:
         elif reason == "lost":
             self.trusted = False
         self.ever_tracked = True
+        self.hidden, self._like_run = None, 0
         self.loss.reset()
         self.verification.reset(self.clock())
         self.pending = None
@@ -271,6 +338,7 @@ class TrackRun:
             self.acquisition.reset(self.clock())
         self.tracker = None
         self.pending = None
+        self.hidden = None
         self._set_state(TrackState.LOST, f"drop:{cause}")
 
     # --- detections ----------------------------------------------------------------------------
@@ -282,18 +350,36 @@ class TrackRun:
             if answer.target is None:
                 self.acquisition.nothing_found(self.clock())
                 return None
+            if self.hidden is not None:
+                unseen = self.hidden.get(answer.frame_index)
+                if unseen is not None and answer.target.iou(unseen) >= 0.3:
+                    self._unhide("recovered:detector")  # found where the unseen tracker is
+                    return None
+                if self._like_run > 0:  # the unseen track looks like the target: not someone else
+                    self.acquisition.nothing_found(self.clock())
+                    return None
             reason = "lost" if self.ever_tracked else "start"
             return self._init_compensated(answer.frame_index, answer.target, index, frame, reason)
         if self.state != TrackState.TRACKING:
             return None
-        tracked, score = self._track_at(answer.frame_index)
+        tracked, score, track_d = self._track_at(answer.frame_index)
+        track_unlike = checked = None
+        if self.patches is not None and tracked is not None:
+            checked = self.read_frame(answer.frame_index)
+            track_unlike = self.patches.unlike(track_d)
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
-                                          answer.track_distance, answer.target_distance)
+                                          answer.track_distance, answer.target_distance,
+                                          track_unlike, self.clock() if self.patches else None)
+        if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
+                and answer.target is not None and answer.target.iou(tracked) >= 0.4):
+            # The detector confirms this view of the target; a box the template finds unlike is never
+            # learnt (a detection overlapping a track on background must not teach the background).
+            self.patches.learn(checked, tracked, track_d)
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
             logger.info("frame %d: the detector confirms the target's absence: lost", index)
-            self._lose("absent")
+            self._hide()
             self._event = verdict.event
             return TrackResult(None, False)
         if verdict.action == REINIT and answer.target is not None:
@@ -303,11 +389,11 @@ class TrackRun:
             return result
         return None
 
-    def _track_at(self, index: int) -> tuple[Box | None, float | None]:
+    def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
             return self.history[index]
         earlier = [i for i in self.history if i <= index]
-        return self.history[earlier[-1]] if earlier else (None, None)
+        return self.history[earlier[-1]] if earlier else (None, None, None)
 
     def _init_compensated(
         self, k: int, box: Box, index: int, frame: np.ndarray, reason: str, max_lag: int | None = None
@@ -329,6 +415,7 @@ class TrackRun:
                 logger.info("frame %d: re-initialised (%s) on frame %d at %s, caught up %d frames in "
                             "%.0f ms to %s", index, reason, k, box, lag, catchup_s * 1e3, result.box)
                 self._now_tracking(reason)
+                self._template_on_init(reason, frame, result.box)
                 return self._checked(result, frame.shape[1], frame.shape[0])
         logger.info("frame %d: re-initialised (%s) on the newest frame with the box of frame %d: %s",
                     index, reason, k, box)
@@ -364,7 +451,8 @@ class TrackRun:
         box = result.box if result is not None and result.has_hypothesis else None
         if box is not None:
             self.last_box = box
-        self.history[index] = (box, result.confidence if result is not None else None)
+        self.history[index] = (box, result.confidence if result is not None else None,
+                               self._distance if box is not None else None)
         while len(self.history) > HISTORY_FRAMES:
             self.history.popitem(last=False)
         self._maybe_request()

@@ -1,0 +1,177 @@
+"""Absence from the tracker's own evidence (reinit.patch_check): the grey template, and the unseen track.
+
+The template's numbers are worked out by hand; the loop runs NanoTrack (the default tracker, which never
+reports failure by itself) on frames drawn here: a striped target on a noise background that vanishes and
+comes back, with the detector's answers scripted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flycamd.config import replace_path
+from flycamd.core import Box, TrackState
+from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer
+from flycamd.daemon.policy import KEEP, LOSE, REINIT, PatchTemplate, Verification
+from flycamd.daemon.settings import DaemonConfig
+from flycamd.daemon.trackrun import TrackRun
+
+W, H = 320, 240
+TARGET = Box(150, 100, 24, 48)
+
+
+def _background(seed: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (H // 8, W // 8, 3), dtype=np.uint8)
+    return np.kron(small, np.ones((8, 8, 1), dtype=np.uint8))  # 8x8 blocks: texture a tracker can hold
+
+
+def _with_target(background: np.ndarray, box: Box) -> np.ndarray:
+    """A person-like figure: bright head, red body, dark legs, smooth enough to track to the pixel."""
+    import cv2
+
+    frame = background.copy()
+    x, y, w, h = (int(v) for v in (box.x, box.y, box.w, box.h))
+    figure = np.zeros((h, w, 3), dtype=np.uint8)
+    figure[:] = (40, 40, 40)
+    cv2.circle(figure, (w // 2, h // 8), max(2, w // 4), (230, 230, 230), -1)
+    figure[h // 4 : 2 * h // 3] = (30, 30, 220)
+    figure[2 * h // 3 :, w // 3 : 2 * w // 3] = (90, 60, 20)
+    frame[y : y + h, x : x + w] = cv2.GaussianBlur(figure, (5, 5), 0)
+    return frame
+
+
+def test_patch_distance_is_zero_for_the_learnt_view_two_for_its_negative() -> None:
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.3)
+    assert t.distance(frame, TARGET) is None  # nothing learnt
+    t.start(frame, TARGET)
+    assert t.distance(frame, TARGET) == pytest.approx(0.0, abs=1e-5)
+    negative = 255 - frame
+    assert t.distance(negative, TARGET) == pytest.approx(2.0, abs=1e-5)  # correlation -1
+    assert t.distance(frame, Box(300, 100, 40, 48)) is None  # half outside the frame: not compared
+    flat = np.full_like(frame, 90)
+    assert t.distance(flat, TARGET) is None  # no texture: no evidence
+
+
+def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.3)
+    t.start(frame, TARGET)
+    for d in (0.1, 0.1, 0.2):
+        assert t.unlike(0.9) is None  # fewer than 3 calibration distances: no evidence
+        t.observe(d)
+    t.observe(0.2)
+    t.observe(0.15)
+    t.observe(5.0)  # past the warm-up (5 frames): not a calibration distance
+    # mean 0.15, population sd sqrt(0.002) = 0.0447: 0.15 + 3 x 0.0447 = 0.284 < floor 0.3
+    assert t.threshold() == pytest.approx(0.3)
+    assert PatchTemplate(1.0, 0.0).threshold() is None
+    loose = PatchTemplate(sd=1.0, floor=0.0)
+    loose.start(frame, TARGET)
+    for d in (0.1, 0.1, 0.2, 0.2, 0.15):
+        loose.observe(d)
+    assert loose.threshold() == pytest.approx(0.15 + np.sqrt(0.002))
+    assert loose.unlike(0.2) is True and loose.unlike(0.19) is False
+    varied = PatchTemplate(sd=3.0, floor=0.3, ceiling=0.6)
+    varied.start(frame, TARGET)
+    for d in (0.2, 0.6, 0.4, 0.8, 0.3):
+        varied.observe(d)
+    assert varied.threshold() > 0.6 and varied.unlike(1.5) is None  # too varied to tell
+
+
+def _reinit(**changes):  # noqa: ANN003, ANN202
+    cfg = DaemonConfig()
+    for key, value in changes.items():
+        cfg = replace_path(cfg, f"reinit.{key}", value)
+    return cfg.reinit
+
+
+def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_checks_never_disagree() -> None:
+    v = Verification(_reinit(absence_checks=2, verify_failures=2, verify_interval_s=0.6, disagree_conf=0.5))
+    v.seen = True
+    track = Box(100, 100, 20, 40)
+    # colour unknown (-1), grey template: like -> a detector miss; unlike -> absence after two
+    assert v.judge(None, 0.0, track, None, track_unlike=False).action == KEEP
+    assert v.judge(None, 0.0, track, None, track_unlike=True).action == KEEP
+    assert v.judge(None, 0.0, track, None, track_unlike=True).action == LOSE
+    v.reset(now=10.0)
+    far_iou = Box(118, 100, 20, 40)  # overlaps the track (not a look-alike), IoU 0.05 < verify_iou 0.1
+    assert 0 < track.iou(far_iou) < 0.1
+    # checks 0.1 s apart: only the first one after an interval counts
+    assert v.judge(far_iou, 0.9, track, None, now=10.6).event == "verify:disagree"
+    assert v.judge(far_iou, 0.9, track, None, now=10.7).action == KEEP
+    assert v.judge(far_iou, 0.9, track, None, now=10.8).action == KEEP
+    assert v.judge(far_iou, 0.9, track, None, now=11.3).action == REINIT
+
+
+class _Link:
+    """The detector link, answered by the test."""
+
+    def __init__(self) -> None:
+        self.posted = []
+        self.answer = None
+
+    def post(self, request) -> None:  # noqa: ANN001
+        self.posted.append(request)
+
+    def take(self):  # noqa: ANN201
+        got, self.answer = self.answer, None
+        return got
+
+
+def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_it(models_dir) -> None:
+    background = _background()
+    frames = {}
+    for k in range(1, 61):
+        box = Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)
+        frames[k] = background.copy() if 26 <= k <= 45 else _with_target(background, box)
+    cfg = DaemonConfig()
+    for key, value in {"tracker.name": "nano", "reinit.patch_check": True, "reinit.auto_acquire": False,
+                       "reinit.verify_interval_s": 0.6, "reinit.absence_checks": 2}.items():
+        cfg = replace_path(cfg, key, value)
+    now = [0.0]
+    link = _Link()
+    run = TrackRun(cfg, frames.get, link, clock=lambda: now[0])
+    run.verification.seen = True  # as if the detector had confirmed the target before
+
+    def step(k: int):  # noqa: ANN202
+        now[0] = (k - 1) / 25
+        s = run.process(k, frames[k])
+        run.finish(k, s.result)
+        return s
+
+    run.start(1, frames[1], Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h))
+    run.finish(1, None)
+    for k in range(2, 26):
+        if link.posted and link.posted[-1].request_id != getattr(link, "answered", 0):  # the check agrees
+            link.answered = link.posted[-1].request_id
+            seen = Box(TARGET.x + k - 1, TARGET.y, TARGET.w, TARGET.h)
+            link.answer = DetectionAnswer(link.answered, VERIFY, k - 1, now[0], 1, seen, 0.9, 0.03)
+        s = step(k)
+        truth = Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)
+        assert s.state == TrackState.TRACKING and s.result.box.iou(truth) > 0.5
+    assert link.answered and run.pending is None  # one check was asked (at 0.6 s) and answered
+    verify_before = sum(r.purpose == VERIFY for r in link.posted)
+    s = step(26)  # the target is gone; NanoTrack still reports a box, which no longer looks like it
+    assert s.state == TrackState.TRACKING and s.result.has_hypothesis
+    assert sum(r.purpose == VERIFY for r in link.posted) == verify_before + 1  # asked at once, not in 0.6 s
+    tracker = run.tracker
+    for k in (27, 28):  # two detector misses on the checked frames: absent
+        rid = link.posted[-1].request_id
+        link.answer = DetectionAnswer(rid, VERIFY, k - 1, now[0], 0, None, 0.0, 0.03)
+        s = step(k)
+    assert s.state == TrackState.LOST and s.event == "verify:absent" and s.result.box is None
+    for k in range(29, 46):
+        s = step(k)
+        assert s.state == TrackState.LOST and (s.result is None or s.result.box is None)  # no box shown
+    assert run.tracker is tracker and run.hidden  # ...but the same tracker runs on, unseen
+    s = step(46)  # the target is back; the detector finds it where the unseen tracker is
+    unseen = run.hidden[46]
+    assert any(r.purpose == ACQUIRE for r in link.posted)
+    rid = link.posted[-1].request_id
+    link.answer = DetectionAnswer(rid, ACQUIRE, 46, now[0], 1, unseen, 0.9, 0.03)
+    s = step(47)
+    assert s.state == TrackState.TRACKING and s.event == "recovered:detector" and s.result.has_hypothesis
+    assert run.tracker is tracker  # recovered, not re-initialised
