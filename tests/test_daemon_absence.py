@@ -47,12 +47,28 @@ def test_patch_distance_is_zero_for_the_learnt_view_two_for_its_negative() -> No
     t = PatchTemplate(sd=3.0, floor=0.3)
     assert t.distance(frame, TARGET) is None  # nothing learnt
     t.start(frame, TARGET)
-    assert t.distance(frame, TARGET) == pytest.approx(0.0, abs=1e-5)
+    grey, colour = t.distance(frame, TARGET)
+    assert grey == pytest.approx(0.0, abs=1e-5) and colour == pytest.approx(0.0, abs=1e-5)
     negative = 255 - frame
-    assert t.distance(negative, TARGET) == pytest.approx(2.0, abs=1e-5)  # correlation -1
-    assert t.distance(frame, Box(300, 100, 40, 48)) is None  # half outside the frame: not compared
+    assert t.distance(negative, TARGET)[0] == pytest.approx(2.0, abs=1e-5)  # correlation -1
+    assert t.distance(frame, Box(300, 100, 40, 48)) == (None, None)  # half outside the frame: not compared
     flat = np.full_like(frame, 90)
-    assert t.distance(flat, TARGET) is None  # no texture: no evidence
+    assert t.distance(flat, TARGET) == (None, None)  # no texture, no colour: no evidence
+    grey_frame = np.repeat(frame.mean(axis=2, keepdims=True).astype(np.uint8), 3, axis=2)
+    assert t.distance(grey_frame, TARGET)[1] is None  # grey footage has no colour feature
+
+
+def test_both_channels_must_agree_unless_one_is_far_off() -> None:
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.0)
+    t.start(frame, TARGET)
+    for d in ((0.1, 0.1), (0.2, 0.1), (0.1, 0.2), (0.2, 0.2)):
+        t.observe(d)
+    # per channel: mean 0.15, sd 0.05, threshold 0.3; excess = 3 x (d - 0.15) / 0.15
+    assert t.unlike((0.31, None)) is True and t.unlike((None, 0.29)) is False  # one channel alone
+    assert t.unlike((0.35, 0.15)) is False  # excesses 4 and 0: mean 2 < 3
+    assert t.unlike((0.5, 0.15)) is True  # 7 and 0: mean 3.5 > 3
+    assert t.unlike((0.31, 0.31)) is True and t.unlike((None, None)) is None
 
 
 def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:

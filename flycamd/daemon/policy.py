@@ -205,111 +205,184 @@ class Verification:
         return Verdict(REINIT, "verify:disagree")
 
 
-class PatchTemplate:
-    """A grey-level, multi-view template of the target, checked on every frame in the tracker process.
+class _Channel:
+    """One kind of view (grey patch or colour histogram): views, and its own calibration."""
 
-    A view is the box's pixels in grey, resized to `SIZE`, zero-mean and unit-norm; a box's distance is
-    1 - its best normalised cross-correlation with the views (0 = identical, 1 = unrelated, up to 2).
-    What counts as unlike the target is calibrated on the target itself: distances measured just before
-    each confirmed view was learnt (and on the first frames after a selection) give a mean and spread,
-    and a box is `unlike` when its distance exceeds mean + `sd` x spread and `floor`. So a target whose
-    appearance changes a lot (a biker in a jump) gets a loose threshold, a steady one (a car) a tight
-    one. Cheap (well under a millisecond): it works where the colour histogram cannot (grey footage)
-    and in between detections, which is what lets misses mean absence quickly. A threshold above
-    `ceiling` means the template is no evidence for this target (`unlike` answers None).
-    """
-
-    SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
     MAX_VIEWS = 8
     MAX_NORMAL = 20
     MIN_NORMAL = 3
+
+    def __init__(self, compare: Callable[[np.ndarray, np.ndarray], float]) -> None:
+        self.compare = compare
+        self.views: list[np.ndarray] = []
+        self.normal: list[float] = []
+        self._next_slot = 1
+
+    def distance(self, feature: np.ndarray | None) -> float | None:
+        if feature is None or not self.views:
+            return None
+        return min(self.compare(view, feature) for view in self.views)
+
+    def add_view(self, feature: np.ndarray | None) -> None:
+        if feature is None:
+            return
+        if len(self.views) < self.MAX_VIEWS:
+            self.views.append(feature)
+        else:  # the first view (the selection) is kept; the others are replaced in turn
+            self.views[self._next_slot] = feature
+            self._next_slot = 1 + self._next_slot % (self.MAX_VIEWS - 1)
+
+    def add_normal(self, distance: float | None) -> None:
+        if distance is not None:
+            self.normal.append(distance)
+            del self.normal[: -self.MAX_NORMAL]
+
+    def calibration(self, sd: float, floor: float) -> tuple[float, float] | None:
+        """(mean, threshold) of the distances seen on the target, or None before MIN_NORMAL of them."""
+        if len(self.normal) < self.MIN_NORMAL:
+            return None
+        a = np.asarray(self.normal)
+        mean = float(a.mean())
+        return mean, max(floor, mean + sd * float(a.std()))
+
+
+class PatchTemplate:
+    """A multi-view template of the target in two channels, checked on every frame in the tracker process.
+
+    - grey: the box's pixels in grey, resized to `SIZE`, zero-mean and unit-norm; distance = 1 - the
+      best normalised cross-correlation with a view (0 = identical, 1 = unrelated, up to 2);
+    - colour: the box's hue-saturation histogram; distance = the smallest Bhattacharyya distance to a
+      view. A box with almost no saturation (grey footage) has no colour feature.
+
+    What counts as unlike the target is calibrated on the target itself, per channel: the distances
+    measured just before each confirmed view was learnt (and on the first frames after a selection)
+    give a mean and a threshold, mean + `sd` x their spread and at least `floor`. A channel whose
+    threshold passes `ceiling` (a walking person's swinging legs in a small patch, a rider in a jump)
+    varies too much to mean anything and gives no evidence. Each channel's excess over its mean is
+    scaled so that its threshold sits at `sd`; a box is `unlike` the target when the mean excess of the
+    channels that give evidence passes `sd`: with one channel, its own threshold; with both, one channel
+    far off can outvote the other only by a wide margin. Cheap (well under a millisecond): it works
+    where the colour histogram cannot (grey footage) and in between detections, which is what lets
+    misses mean absence quickly.
+    """
+
+    SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
     WARMUP_FRAMES = 5  # frames after a selection taken as the target's own look
     MIN_INSIDE = 0.9  # a box less inside the frame than this (leaving it, say) is not compared
+    MIN_SATURATION = 20.0  # mean HSV saturation below which a box has no colour to speak of
 
     def __init__(self, sd: float, floor: float, ceiling: float = 1.0) -> None:
         self.sd = sd
         self.floor = floor
         self.ceiling = ceiling
-        self.views: list[np.ndarray] = []
-        self.normal: list[float] = []
-        self.warmup = 0
-        self._next_slot = 1
+        self.reset()
 
     def reset(self) -> None:
         """A new target: forget every view."""
-        self.views, self.normal, self.warmup, self._next_slot = [], [], 0, 1
+        self.grey = _Channel(lambda a, b: 1.0 - float(a @ b))
+        self.colour = _Channel(_bhattacharyya)
+        self.warmup = 0
+
+    @property
+    def views(self) -> list[np.ndarray]:
+        """The grey views (empty until something is learnt)."""
+        return self.grey.views
 
     @classmethod
-    def patch(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
-        """The box's normalised grey patch, or None if too little of it is inside the frame."""
-        import cv2
-
+    def _crop(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
         clipped = box.clipped(frame.shape[1], frame.shape[0])
         if clipped is None or clipped.w < 3 or clipped.h < 3 or clipped.area < cls.MIN_INSIDE * box.area:
             return None  # mostly outside the frame: a part of the target is not the target's look
         x, y, w, h = clipped.to_cv()
-        crop = frame[y : y + h, x : x + w]
+        return frame[y : y + h, x : x + w]
+
+    @classmethod
+    def patch(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
+        """The box's normalised grey patch, or None if too little of it is inside the frame or flat."""
+        import cv2
+
+        crop = cls._crop(frame, box)
+        if crop is None:
+            return None
         grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
         v = cv2.resize(grey, cls.SIZE, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
         v -= v.mean()
         norm = float(np.linalg.norm(v))
         return v / norm if norm > 1e-6 else None
 
-    def distance(self, frame: np.ndarray, box: Box) -> float | None:
-        """1 - best correlation with a view; None while nothing is learnt or the patch is flat."""
-        if not self.views:
+    @classmethod
+    def histogram(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
+        """The box's normalised hue-saturation histogram, or None for a grey (or outside) box."""
+        import cv2
+
+        crop = cls._crop(frame, box)
+        if crop is None or crop.ndim != 3:
             return None
-        v = self.patch(frame, box)
-        if v is None:
+        hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+        if float(hsv[..., 1].mean()) < cls.MIN_SATURATION:
             return None
-        return 1.0 - max(float(view @ v) for view in self.views)
+        hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256])
+        return cv2.normalize(hist, hist).flatten().astype(np.float32)
+
+    def distance(self, frame: np.ndarray, box: Box) -> tuple[float | None, float | None] | None:
+        """(grey, colour) distances to the nearest views; None while nothing is learnt."""
+        if not self.grey.views and not self.colour.views:
+            return None
+        return (self.grey.distance(self.patch(frame, box)),
+                self.colour.distance(self.histogram(frame, box)))
 
     def start(self, frame: np.ndarray, box: Box) -> None:
-        """A selected target: its first view, and the next frames count as its normal look."""
+        """A selected target: its first views, and the next frames count as its normal look."""
         self.reset()
         self.learn(frame, box, None)
         self.warmup = self.WARMUP_FRAMES
 
-    def observe(self, distance: float | None) -> None:
-        """A tracked frame's distance; right after a selection it calibrates the threshold."""
+    def observe(self, distance: tuple[float | None, float | None] | None) -> None:
+        """A tracked frame's distances; right after a selection they calibrate the thresholds."""
         if self.warmup > 0 and distance is not None:
             self.warmup -= 1
             self._add_normal(distance)
 
-    def learn(self, frame: np.ndarray, box: Box, distance: float | None) -> None:
-        """A confirmed box: `distance` (measured before) calibrates, its patch becomes a view."""
+    def learn(self, frame: np.ndarray, box: Box, distance: tuple[float | None, float | None] | None) -> None:
+        """A confirmed box: `distance` (measured before) calibrates, its features become views."""
         if distance is not None:
             self._add_normal(distance)
-        v = self.patch(frame, box)
-        if v is None:
-            return
-        if len(self.views) < self.MAX_VIEWS:
-            self.views.append(v)
-        else:  # the first view (the selection) is kept; the others are replaced in turn
-            self.views[self._next_slot] = v
-            self._next_slot = 1 + self._next_slot % (self.MAX_VIEWS - 1)
+        self.grey.add_view(self.patch(frame, box))
+        self.colour.add_view(self.histogram(frame, box))
 
-    def _add_normal(self, distance: float) -> None:
-        self.normal.append(distance)
-        del self.normal[: -self.MAX_NORMAL]
+    def _add_normal(self, distance: tuple[float | None, float | None] | float) -> None:
+        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
+        self.grey.add_normal(grey)
+        self.colour.add_normal(colour)
 
     def threshold(self) -> float | None:
-        """The distance above which a box is unlike the target (None until calibrated)."""
-        if len(self.normal) < self.MIN_NORMAL:
-            return None
-        a = np.asarray(self.normal)
-        return max(self.floor, float(a.mean() + self.sd * a.std()))
+        """The grey distance above which a box is unlike the target (None until calibrated)."""
+        cal = self.grey.calibration(self.sd, self.floor)
+        return None if cal is None else cal[1]
 
-    def unlike(self, distance: float | None) -> bool | None:
-        """True / False: the box is unlike / like the target; None: no evidence either way.
-
-        A target whose own look varies so much that the threshold passes `ceiling` (legs swinging in
-        a small patch, a rider in a jump) gives no evidence: the template cannot tell it from others.
-        """
-        thr = self.threshold()
-        if thr is None or distance is None or thr > self.ceiling:
+    def _excess(self, channel: _Channel, distance: float | None) -> float | None:
+        cal = channel.calibration(self.sd, self.floor)
+        if cal is None or distance is None or cal[1] > self.ceiling:
             return None
-        return distance > thr
+        mean, thr = cal
+        return self.sd * (distance - mean) / max(thr - mean, 1e-6)
+
+    def unlike(self, distance: tuple[float | None, float | None] | float | None) -> bool | None:
+        """True / False: the box is unlike / like the target; None: no evidence either way."""
+        if distance is None:
+            return None
+        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
+        excess = [e for e in (self._excess(self.grey, grey), self._excess(self.colour, colour))
+                  if e is not None]
+        if not excess:
+            return None
+        return sum(excess) / len(excess) > self.sd
+
+
+def _bhattacharyya(a: np.ndarray, b: np.ndarray) -> float:
+    import cv2
+
+    return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
 
 
 Frames = Callable[[int], np.ndarray | None]  # frame by 1-based index, or None if gone

@@ -50,6 +50,7 @@ logger = logging.getLogger(__name__)
 SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
 HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
 RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the target again
+HIDDEN_HOLD_S = 1.0  # for this long after an absence only the unseen tracker's place can bring it back
 
 
 class DetectorLink(Protocol):
@@ -355,7 +356,11 @@ class TrackRun:
                 if unseen is not None and answer.target.iou(unseen) >= 0.3:
                     self._unhide("recovered:detector")  # found where the unseen tracker is
                     return None
-                if self._like_run > 0:  # the unseen track looks like the target: not someone else
+                # A short absence is most often the detector missing a target that changed its look,
+                # or a target that is back where the tracker is: someone elsewhere is then more likely
+                # a look-alike than the target. So is anyone while the unseen box looks like it.
+                held = self.acquisition.lost_for(self.clock()) < HIDDEN_HOLD_S
+                if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
             reason = "lost" if self.ever_tracked else "start"
