@@ -42,13 +42,15 @@ class DetectionRequest:
     full_frame: bool = False
     target_id: int = 0  # changes with each ground-station selection: a new target to learn
     learn: bool = True  # the track descends from the selection: an agreeing check may teach the template
+    exclude: Box | None = None  # acquire: someone the tracker refused (not the target): pick anyone else
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
-        b = self.box
+        b, e = self.box, self.exclude
         mailbox.post(
             [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
-             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0]
+             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0,
+             *((e.x, e.y, e.w, e.h) if e else (0,) * 4)]
         )
 
     @classmethod
@@ -59,7 +61,8 @@ class DetectionRequest:
             return None
         v = got[1]
         box = Box(v[3], v[4], v[5], v[6]) if v[2] else None
-        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]), bool(v[10]))
+        exclude = Box(v[11], v[12], v[13], v[14]) if v[13] > 0 and v[14] > 0 else None
+        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]), bool(v[10]), exclude)
 
 
 @dataclass(frozen=True)
@@ -144,7 +147,15 @@ class AppearanceModel:
         self.max_distance = max_distance
         self.max_views = max_views
         self.views: list[np.ndarray] = []
-        self.shape: Box | None = None  # the last box learnt: the target's shape as the detector sees it
+        self.aspects: list[float] = []  # w / h of the recent boxes learnt (none cut by the frame's edge)
+
+    @property
+    def shape(self) -> Box | None:
+        """The target's shape as the detector sees it: the median aspect of the recent boxes learnt
+        (one odd box, a partial view, does not change it); None until something is learnt."""
+        if not self.aspects:
+            return None
+        return Box(0.0, 0.0, float(np.median(self.aspects)), 1.0)
 
     @property
     def hist(self) -> np.ndarray | None:
@@ -175,7 +186,11 @@ class AppearanceModel:
         hist = self.histogram(frame, box)
         if hist is None:
             return
-        self.shape = box
+        x1, y1, x2, y2 = box.corners()
+        m = EDGE_MARGIN_PX
+        if x1 > m and y1 > m and x2 < frame.shape[1] - m and y2 < frame.shape[0] - m and box.h > 0:
+            # a box cut by the frame's edge shows part of the target, not its shape
+            self.aspects = [*self.aspects[-(MAX_ASPECTS - 1):], box.w / box.h]
         if not self.views:
             self.views.append(hist)
             return
@@ -194,6 +209,9 @@ class AppearanceModel:
         return min(self._compare(v, hist) for v in self.views)
 
 
+EDGE_MARGIN_PX = 4  # a box this close to the frame's edge may be cut by it
+MAX_ASPECTS = 9  # boxes whose median aspect is the target's shape
+EXCLUDE_IOU = 0.3  # a detection overlapping the refused box this much is the one refused
 MAX_ASPECT_CHANGE = 1.8  # a detection of another shape than the target (a whole person for a face) is not it
 
 
@@ -243,6 +261,8 @@ def pick_target(
         if best.box.iou(request.box) >= 0.4 and request.learn:
             appearance.learn(frame, best.box)
         return best
+    if request.exclude is not None:  # the tracker refused this one: someone else, if anyone
+        candidates = [d for d in candidates if d.box.iou(request.exclude) < EXCLUDE_IOU]
     scored = [(appearance.distance(frame, d.box), d) for d in candidates]
     matching = [(dist, d) for dist, d in scored if dist <= appearance.max_distance]
     logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],

@@ -367,8 +367,11 @@ class PatchTemplate:
         mean, thr = cal
         return self.sd * (distance - mean) / max(thr - mean, 1e-6)
 
-    def unlike(self, distance: tuple[float | None, float | None] | float | None) -> bool | None:
-        """True / False: the box is unlike / like the target; None: no evidence either way."""
+    def unlike(self, distance: tuple[float | None, float | None] | float | None,
+               margin: float = 1.0) -> bool | None:
+        """True / False: the box is unlike / like the target; None: no evidence either way.
+
+        `margin` > 1 asks for a box far off: `margin` times the usual excess."""
         if distance is None:
             return None
         grey, colour = distance if isinstance(distance, tuple) else (distance, None)
@@ -376,7 +379,7 @@ class PatchTemplate:
                   if e is not None]
         if not excess:
             return None
-        return sum(excess) / len(excess) > self.sd
+        return sum(excess) / len(excess) > self.sd * margin
 
 
 def _bhattacharyya(a: np.ndarray, b: np.ndarray) -> float:

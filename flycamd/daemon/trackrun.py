@@ -50,6 +50,7 @@ logger = logging.getLogger(__name__)
 SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
 HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
 RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the target again
+FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # for this long after an absence only the unseen tracker's place can bring it back
 
 
@@ -134,6 +135,7 @@ class TrackRun:
         # While the target is absent the tracker keeps running unseen: frame -> its box (None: not hidden)
         self.hidden: OrderedDict[int, Box] | None = None
         self._like_run = 0
+        self._refused: Box | None = None  # the last detection refused as someone else
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -310,7 +312,7 @@ class TrackRun:
         elif reason == "lost":
             self.trusted = False
         self.ever_tracked = True
-        self.hidden, self._like_run = None, 0
+        self.hidden, self._like_run, self._refused = None, 0, None
         self.loss.reset()
         self.verification.reset(self.clock())
         self.pending = None
@@ -363,6 +365,14 @@ class TrackRun:
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
+            if self._unlike_on(answer.frame_index, answer.target, FAR_MARGIN):
+                # Far from the target's look (a detection's box is framed unlike the tracker's, so only a
+                # wide margin means someone else): a companion, not the target coming back. The next
+                # request asks the detector for anyone but them.
+                self.acquisition.nothing_found(self.clock())
+                self._refused = answer.target
+                self._event = "acquire:unlike"
+                return None
             reason = "lost" if self.ever_tracked else "start"
             return self._init_compensated(answer.frame_index, answer.target, index, frame, reason)
         if self.state != TrackState.TRACKING:
@@ -393,6 +403,13 @@ class TrackRun:
             self._event = verdict.event
             return result
         return None
+
+    def _unlike_on(self, index: int, box: Box, margin: float = 1.0) -> bool:
+        """The template says `box` on frame `index` is not the target (False without evidence)."""
+        if self.patches is None:
+            return False
+        frame = self.read_frame(index)
+        return frame is not None and self.patches.unlike(self.patches.distance(frame, box), margin) is True
 
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
@@ -446,7 +463,8 @@ class TrackRun:
             request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
-                                   request.full_frame, self.target_id, self.trusted)
+                                   request.full_frame, self.target_id, self.trusted,
+                                   self._refused if request.purpose == ACQUIRE else None)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
