@@ -74,8 +74,8 @@ reinit:
   crop_scale: 6.0
   # after a loss, the acquisition gate and crop grow by this fraction of their size per second (>= 0.0; <= 100.0)
   gate_growth_per_s: 0.5
-  # the tracker compares its box with a grey-level template of the target (several views, learnt while the detector confirms the track) on every frame; a box unlike it asks the detector at once, misses then count towards absence, and an absent target is tracked on unseen until it looks like itself again or the detector finds it there (README: more absent frames without a box, fewer covered frames; false: the detector's colour check alone, and a loss drops the tracker)
-  patch_check: false
+  # the tracker compares its box on every frame with a template of the target (grey and colour views, learnt while the detector confirms the track, calibrated on the target's own look); a box unlike it asks the detector at once, misses then count towards absence, and an absent target is tracked on unseen until it looks like itself again or the detector finds it there (false: the detector's colour check alone, and an absence drops the tracker)
+  patch_check: true
   # a box is unlike the target when its template distance exceeds the mean of the distances seen on confirmed frames by this many standard deviations (>= 0.0; <= 100.0)
   patch_sd: 3.0
   # ... and also exceeds this distance (1 - normalised cross-correlation) (>= 0.0; <= 2.0)

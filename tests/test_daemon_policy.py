@@ -127,3 +127,27 @@ def test_pick_target_verify_takes_the_best_continuation_and_acquire_needs_the_lo
     lost = DetectionRequest(2, ACQUIRE, track, lost_s=1.0)
     assert pick_target([other], lost, frame, (0,), model) is None
     assert pick_target([other, near], lost, frame, (0,), model) is near
+
+
+def test_acquisition_skips_the_detection_the_tracker_refused() -> None:
+    frame = _patch((0, 0, 255))
+    track = Box(20, 20, 30, 60)
+    model = AppearanceModel(max_distance=1.0)  # the colour tells nobody apart here
+    model.learn(frame, track)
+    near, beside = Detection(Box(24, 20, 30, 60), 0, 0.9), Detection(Box(60, 20, 30, 60), 0, 0.8)
+    lost = DetectionRequest(2, ACQUIRE, track, lost_s=1.0)
+    assert pick_target([near, beside], lost, frame, (0,), model) is near
+    refused = DetectionRequest(3, ACQUIRE, track, lost_s=1.0, exclude=Box(25, 21, 30, 60))  # near, moved
+    assert pick_target([near, beside], refused, frame, (0,), model) is beside
+
+
+def test_the_targets_shape_is_the_median_aspect_of_boxes_not_cut_by_the_frame_edge() -> None:
+    frame = np.zeros((200, 200, 3), np.uint8)
+    frame[:, :, 2] = 255
+    model = AppearanceModel(max_distance=0.45)
+    assert model.shape is None
+    for w in (20, 30, 25):  # aspects 0.4, 0.6, 0.5: median 0.5
+        model.learn(frame, Box(50, 50, w, 50))
+    model.learn(frame, Box(50, 170, 30, 30))  # cut by the bottom edge: a partial view
+    model.learn(frame, Box(60, 60, 50, 50))  # one odd box (aspect 1) barely moves the median
+    assert model.shape.w / model.shape.h == pytest.approx(0.55)  # median of 0.4, 0.5, 0.6, 1.0

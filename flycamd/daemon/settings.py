@@ -217,13 +217,12 @@ class ReinitSettings:
         max=100.0,
     )
     patch_check: bool = opt(
-        False,
-        "the tracker compares its box with a grey-level template of the target (several views, learnt "
-        "while the detector confirms the track) on every frame; a box unlike it asks the detector at "
-        "once, misses then count towards absence, and an absent target is tracked on unseen until it "
-        "looks like itself again or the detector finds it there (README: more absent frames without a "
-        "box, fewer covered frames; false: the detector's colour check alone, and a loss drops the "
-        "tracker)",
+        True,
+        "the tracker compares its box on every frame with a template of the target (grey and colour "
+        "views, learnt while the detector confirms the track, calibrated on the target's own look); a "
+        "box unlike it asks the detector at once, misses then count towards absence, and an absent "
+        "target is tracked on unseen until it looks like itself again or the detector finds it there "
+        "(false: the detector's colour check alone, and an absence drops the tracker)",
     )
     patch_sd: float = opt(
         3.0,

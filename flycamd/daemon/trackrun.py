@@ -15,7 +15,9 @@ Each calls `process(index, frame)` for each frame the tracker takes, then `finis
 
 States: `searching` (no target yet, or stopped by the ground station), `tracking`, `lost` (had a target
 and lost it; the detector is asked to find it again; the tracker, if it still exists, keeps updating
-and may recover by itself).
+and may recover by itself). An absence confirmed with the template (`reinit.patch_check`) keeps the
+tracker running unseen (`hidden`): no box is published until the box looks like the target again or
+the detector finds the target where it is.
 """
 
 from __future__ import annotations
