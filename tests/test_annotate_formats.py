@@ -175,3 +175,17 @@ def test_import_file_by_format(tmp_path: Path):
         assert back.n_frames == 6 and back.frames[0].box is not None
     with pytest.raises(DataError, match="6 frames, but the clip has 7"):
         F.import_file(tmp_path / "a.txt", "otb", W, H, 7)
+
+
+def test_detection_rows_quote_a_clip_name_with_a_comma_and_read_back(tmp_path: Path) -> None:
+    from benchmark.annotate.detections import HEADER, detection_rows, read_detections
+    from flycamd.core import Detection
+
+    dets = [Detection(Box(32, 24, 64, 48), 0, 0.75)]
+    rows = detection_rows('ski run 3, "north"', 2, dets, 320, 240)
+    assert rows == ['"ski run 3, ""north""",2,0,0.7500,0.100000,0.100000,0.200000,0.200000']
+    path = tmp_path / "detections.csv"
+    path.write_text("\n".join([HEADER, *rows]) + "\n", encoding="utf-8")
+    got = read_detections(path, 320, 240, 3)
+    assert got[0] == [] and got[2] == []
+    assert got[1][0].box == Box(32, 24, 64, 48) and got[1][0].confidence == pytest.approx(0.75)

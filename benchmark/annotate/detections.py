@@ -49,10 +49,16 @@ class PassParams:
 def detection_rows(clip_name: str, frame_index: int, detections: Iterable[Detection], width: int,
                    height: int) -> list[str]:
     """CSV rows of one frame's detections (boxes in pixels of a width x height frame -> relative)."""
+    import csv
+    import io
+
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="").writerow([clip_name])  # quoted if it holds a comma or a quote
+    name = buffer.getvalue()
     rows = []
     for det in detections:
         rx, ry, rw, rh = det.box.to_relative(width, height)
-        rows.append(f"{clip_name},{frame_index},{det.class_id},{det.confidence:.4f},"
+        rows.append(f"{name},{frame_index},{det.class_id},{det.confidence:.4f},"
                     f"{rx:.6f},{ry:.6f},{rw:.6f},{rh:.6f}")
     return rows
 
