@@ -95,6 +95,10 @@ def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
     for d in (0.2, 0.6, 0.4, 0.8, 0.3):
         varied.observe(d)
     assert varied.threshold() > 0.6 and varied.unlike(1.5) is None  # too varied to tell
+    assert not varied.colour_varies()  # no colour calibrated: nothing known of its variation
+    for d in ((0.2, 0.2), (0.6, 0.7), (0.4, 0.3), (0.8, 0.9), (0.3, 0.2)):
+        varied._add_normal(d)
+    assert varied.colour_varies()  # colour mean 0.46 + 3 x 0.28 > ceiling 0.6
 
 
 def _reinit(**changes):  # noqa: ANN003, ANN202
@@ -112,6 +116,13 @@ def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_chec
     assert v.judge(None, 0.0, track, None, track_unlike=False).action == KEEP
     assert v.judge(None, 0.0, track, None, track_unlike=True).action == KEEP
     assert v.judge(None, 0.0, track, None, track_unlike=True).action == LOSE
+    # the detector's fixed colour threshold (0.45) counts, unless the target's colour varies too much
+    v.misses = 0
+    assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False).action == KEEP
+    assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False).action == LOSE
+    for _ in range(3):
+        assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False,
+                       colour_varies=True).action == KEEP
     v.reset(now=10.0)
     far_iou = Box(118, 100, 20, 40)  # overlaps the track (not a look-alike), IoU 0.05 < verify_iou 0.1
     assert 0 < track.iou(far_iou) < 0.1

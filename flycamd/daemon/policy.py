@@ -155,13 +155,16 @@ class Verification:
 
     def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
               score: float | None, track_distance: float = -1.0, target_distance: float = -1.0,
-              track_unlike: bool | None = None, now: float | None = None) -> Verdict:
+              track_unlike: bool | None = None, now: float | None = None,
+              colour_varies: bool = False) -> Verdict:
         """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
 
         `track_distance`: the tracked box's colour distance to the target's template (-1: unknown);
         a miss on a box that still looks like the target is the detector's failure, not an absence.
         `track_unlike`: the tracker's own grey-level template check (`PatchTemplate`) of the tracked
-        box on the checked frame; a miss counts when either template finds the box unlike. `now`: the
+        box on the checked frame; a miss counts when either template finds the box unlike, the
+        detector's fixed colour threshold only unless the tracker's calibration shows that the target's
+        colour varies too much for any threshold (`colour_varies`: a rider in a jump). `now`: the
         check's time; checks asked for early (a box unlike the target) confirm an absence quickly, but a
         disagreement counts at most once per `verify_interval_s`, as with regular checks only.
         """
@@ -171,7 +174,8 @@ class Verification:
             self.disagreements = 0
             # Either template may show the box on something else; unknown appearance (-1: nothing
             # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
-            looks_like = track_unlike is not True and track_distance <= self.s.appearance_max_distance
+            colour_like = colour_varies or track_distance <= self.s.appearance_max_distance
+            looks_like = track_unlike is not True and colour_like
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
@@ -366,6 +370,11 @@ class PatchTemplate:
             return None
         mean, thr = cal
         return self.sd * (distance - mean) / max(thr - mean, 1e-6)
+
+    def colour_varies(self) -> bool:
+        """True when the target's colour, as calibrated, varies past `ceiling`: no colour evidence."""
+        cal = self.colour.calibration(self.sd, self.floor)
+        return cal is not None and cal[1] > self.ceiling
 
     def unlike(self, distance: tuple[float | None, float | None] | float | None,
                margin: float = 1.0) -> bool | None:

@@ -386,7 +386,8 @@ class TrackRun:
             track_unlike = self.patches.unlike(track_d)
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
                                           answer.track_distance, answer.target_distance,
-                                          track_unlike, self.clock() if self.patches else None)
+                                          track_unlike, self.clock() if self.patches else None,
+                                          self.patches is not None and self.patches.colour_varies())
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
             # The detector confirms this view of the target; a box the template finds unlike is never
