@@ -15,6 +15,7 @@ import numpy as np
 
 from flycamd.core import Box
 from flycamd.daemon import metrics
+from flycamd.daemon.policy import bhattacharyya, hs_histogram
 from flycamd.daemon.process import ChildContext
 from flycamd.daemon.ring import FrameRing, Mailbox, RingSpec
 from flycamd.daemon.settings import DaemonConfig, DetectorSettings
@@ -171,15 +172,7 @@ class AppearanceModel:
         if clipped is None or clipped.w < 4 or clipped.h < 4:
             return None
         x, y, w, h = clipped.to_cv()
-        hsv = cv2.cvtColor(frame[y : y + h, x : x + w], cv2.COLOR_BGR2HSV)
-        hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256])
-        return cv2.normalize(hist, hist).flatten().astype(np.float32)
-
-    @staticmethod
-    def _compare(a: np.ndarray, b: np.ndarray) -> float:
-        import cv2
-
-        return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
+        return hs_histogram(cv2.cvtColor(frame[y : y + h, x : x + w], cv2.COLOR_BGR2HSV))
 
     def learn(self, frame: np.ndarray, box: Box) -> None:
         """Add the box's histogram as a new view, or blend it into the nearest view."""
@@ -194,7 +187,7 @@ class AppearanceModel:
         if not self.views:
             self.views.append(hist)
             return
-        dists = [self._compare(v, hist) for v in self.views]
+        dists = [bhattacharyya(v, hist) for v in self.views]
         nearest = int(np.argmin(dists))
         if dists[nearest] > self.NEW_VIEW_DISTANCE and len(self.views) < self.max_views:
             self.views.append(hist)
@@ -206,7 +199,7 @@ class AppearanceModel:
         hist = self.histogram(frame, box)
         if not self.views or hist is None:
             return 0.0
-        return min(self._compare(v, hist) for v in self.views)
+        return min(bhattacharyya(v, hist) for v in self.views)
 
 
 EDGE_MARGIN_PX = 4  # a box this close to the frame's edge may be cut by it

@@ -209,6 +209,22 @@ class Verification:
         return Verdict(REINIT, "verify:disagree")
 
 
+def hs_histogram(hsv: np.ndarray) -> np.ndarray:
+    """The normalised 16 x 8 hue-saturation histogram of HSV pixels: the colour feature of a box (the
+    detector's `AppearanceModel` and the tracker's `PatchTemplate` both use it)."""
+    import cv2
+
+    hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256])
+    return cv2.normalize(hist, hist).flatten().astype(np.float32)
+
+
+def bhattacharyya(a: np.ndarray, b: np.ndarray) -> float:
+    """Distance between two colour features (0 = same, 1 = disjoint)."""
+    import cv2
+
+    return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
+
+
 class _Channel:
     """One kind of view (grey patch or colour histogram): views, and its own calibration."""
 
@@ -216,11 +232,13 @@ class _Channel:
     MAX_NORMAL = 20
     MIN_NORMAL = 3
 
-    def __init__(self, compare: Callable[[np.ndarray, np.ndarray], float]) -> None:
+    def __init__(self, compare: Callable[[np.ndarray, np.ndarray], float], sd: float, floor: float) -> None:
         self.compare = compare
+        self.sd, self.floor = sd, floor
         self.views: list[np.ndarray] = []
         self.normal: list[float] = []
         self._next_slot = 1
+        self._calibration: tuple[float, float] | None = None  # recomputed only when `normal` changes
 
     def distance(self, feature: np.ndarray | None) -> float | None:
         if feature is None or not self.views:
@@ -237,17 +255,19 @@ class _Channel:
             self._next_slot = 1 + self._next_slot % (self.MAX_VIEWS - 1)
 
     def add_normal(self, distance: float | None) -> None:
-        if distance is not None:
-            self.normal.append(distance)
-            del self.normal[: -self.MAX_NORMAL]
+        if distance is None:
+            return
+        self.normal.append(distance)
+        del self.normal[: -self.MAX_NORMAL]
+        self._calibration = None
+        if len(self.normal) >= self.MIN_NORMAL:
+            a = np.asarray(self.normal)
+            mean = float(a.mean())
+            self._calibration = mean, max(self.floor, mean + self.sd * float(a.std()))
 
-    def calibration(self, sd: float, floor: float) -> tuple[float, float] | None:
+    def calibration(self) -> tuple[float, float] | None:
         """(mean, threshold) of the distances seen on the target, or None before MIN_NORMAL of them."""
-        if len(self.normal) < self.MIN_NORMAL:
-            return None
-        a = np.asarray(self.normal)
-        mean = float(a.mean())
-        return mean, max(floor, mean + sd * float(a.std()))
+        return self._calibration
 
 
 class PatchTemplate:
@@ -283,8 +303,8 @@ class PatchTemplate:
 
     def reset(self) -> None:
         """A new target: forget every view."""
-        self.grey = _Channel(lambda a, b: 1.0 - float(a @ b))
-        self.colour = _Channel(_bhattacharyya)
+        self.grey = _Channel(lambda a, b: 1.0 - float(a @ b), self.sd, self.floor)
+        self.colour = _Channel(bhattacharyya, self.sd, self.floor)
         self.warmup = 0
 
     @property
@@ -325,8 +345,7 @@ class PatchTemplate:
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         if float(hsv[..., 1].mean()) < cls.MIN_SATURATION:
             return None
-        hist = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256])
-        return cv2.normalize(hist, hist).flatten().astype(np.float32)
+        return hs_histogram(hsv)
 
     def distance(self, frame: np.ndarray, box: Box) -> tuple[float | None, float | None] | None:
         """(grey, colour) distances to the nearest views; None while nothing is learnt."""
@@ -361,11 +380,11 @@ class PatchTemplate:
 
     def threshold(self) -> float | None:
         """The grey distance above which a box is unlike the target (None until calibrated)."""
-        cal = self.grey.calibration(self.sd, self.floor)
+        cal = self.grey.calibration()
         return None if cal is None else cal[1]
 
     def _excess(self, channel: _Channel, distance: float | None) -> float | None:
-        cal = channel.calibration(self.sd, self.floor)
+        cal = channel.calibration()
         if cal is None or distance is None or cal[1] > self.ceiling:
             return None
         mean, thr = cal
@@ -373,7 +392,7 @@ class PatchTemplate:
 
     def colour_varies(self) -> bool:
         """True when the target's colour, as calibrated, varies past `ceiling`: no colour evidence."""
-        cal = self.colour.calibration(self.sd, self.floor)
+        cal = self.colour.calibration()
         return cal is not None and cal[1] > self.ceiling
 
     def unlike(self, distance: tuple[float | None, float | None] | float | None,
@@ -389,12 +408,6 @@ class PatchTemplate:
         if not excess:
             return None
         return sum(excess) / len(excess) > self.sd * margin
-
-
-def _bhattacharyya(a: np.ndarray, b: np.ndarray) -> float:
-    import cv2
-
-    return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
 
 
 Frames = Callable[[int], np.ndarray | None]  # frame by 1-based index, or None if gone
