@@ -285,7 +285,7 @@ class PatchTemplate:
     varies too much to mean anything and gives no evidence. Each channel's excess over its mean is
     scaled so that its threshold sits at `sd`; a box is `unlike` the target when the mean excess of the
     channels that give evidence passes `sd`: with one channel, its own threshold; with both, one channel
-    far off can outvote the other only by a wide margin. Cheap (0.3 ms for a 34x85 box on 720p): it works
+    far off can outvote the other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works
     where the colour histogram cannot (grey footage) and in between detections, which is what lets
     misses mean absence quickly.
     """
