@@ -202,3 +202,68 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
     s = step(47)
     assert s.state == TrackState.TRACKING and s.event == "recovered:detector" and s.result.has_hypothesis
     assert run.tracker is tracker  # recovered, not re-initialised
+
+
+def _absent_after_25_frames(start_x: int):  # noqa: ANN202
+    """NanoTrack on the target moving right 1 px per frame at 25 fps from `start_x`; every check agrees
+    until frame 25; the target is gone from frame 26 and two misses make it absent (frame 28)."""
+    background = _background()
+    frames = {k: _with_target(background, Box(start_x + k, TARGET.y, TARGET.w, TARGET.h)) if k < 26
+              else background.copy() for k in range(1, 61)}
+    cfg = DaemonConfig()
+    for key, value in {"tracker.name": "nano", "reinit.patch_check": True, "reinit.auto_acquire": False,
+                       "reinit.verify_interval_s": 0.2, "reinit.absence_checks": 2}.items():
+        cfg = replace_path(cfg, key, value)
+    now = [0.0]
+    link = _Link()
+    run = TrackRun(cfg, frames.get, link, clock=lambda: now[0])
+    run.verification.seen = True
+    agreed = []
+
+    def step(k: int):  # noqa: ANN202
+        now[0] = (k - 1) / 25
+        s = run.process(k, frames[k])
+        run.finish(k, s.result)
+        return s
+
+    run.start(1, frames[1], Box(start_x + 1, TARGET.y, TARGET.w, TARGET.h))
+    run.finish(1, None)
+    for k in range(2, 29):
+        if link.posted and link.posted[-1].request_id != getattr(link, "answered", 0):
+            link.answered = link.posted[-1].request_id
+            if k - 1 < 26:  # the check (on the previous frame) agrees
+                seen = Box(start_x + k - 1, TARGET.y, TARGET.w, TARGET.h)
+                link.answer = DetectionAnswer(link.answered, VERIFY, k - 1, now[0], 1, seen, 0.9, 0.03)
+                agreed.append(now[0])
+            else:
+                link.answer = DetectionAnswer(link.answered, VERIFY, k - 1, now[0], 0, None, 0.0, 0.03)
+        s = step(k)
+        if k == 25:
+            velocity = run.velocity()
+    assert s.state == TrackState.LOST and s.event == "verify:absent"
+    return run, link, step, velocity, agreed, now
+
+
+def test_the_search_reaches_as_far_as_the_target_can_have_gone_at_its_speed(models_dir) -> None:
+    run, link, _, velocity, agreed, now = _absent_after_25_frames(100)
+    vx, vy = velocity
+    assert vx == pytest.approx(25.0, abs=3.0) and vy == pytest.approx(0.0, abs=3.0)  # 1 px x 25 fps
+    request = link.posted[-1]
+    assert request.purpose == ACQUIRE
+    # since the last agreeing check, at the target's speed (its boxes stop at the loss)
+    assert request.reach_px == pytest.approx(25.0 * (now[0] - agreed[-1]), rel=0.15)
+    assert request.reach_px > 0
+
+
+@pytest.mark.parametrize(("start_x", "taken"), [(100, True), (W - TARGET.w - 27, False)])
+def test_someone_elsewhere_is_held_off_for_a_while_only_after_the_target_left_the_frame(
+        models_dir, start_x, taken) -> None:
+    # Mid-frame the target vanished (an occlusion, a slip of the tracker): a detection elsewhere may be
+    # it. At the frame's edge it left: someone elsewhere within HIDDEN_HOLD_S is someone else.
+    run, link, step, _, _, now = _absent_after_25_frames(start_x)
+    assert run._exited is not taken
+    elsewhere = Box(-8, TARGET.y, TARGET.w, TARGET.h)  # cut by the edge: the template gives no evidence
+    link.answer = DetectionAnswer(link.posted[-1].request_id, ACQUIRE, 28, now[0], 1, elsewhere, 0.9, 0.03)
+    s = step(29)
+    assert (s.state == TrackState.TRACKING) is taken
+    assert (s.event == "init:lost") is taken

@@ -57,7 +57,7 @@ def test_acquisition_asks_for_the_whole_frame_every_nth_request_and_paces_empty_
 
 def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalikes() -> None:
     v = Verification(_reinit(confident_score=0.5, absence_checks=2, verify_failures=2, disagree_conf=0.5,
-                             verify_iou=0.3))
+                             verify_iou=0.3, unsure_score=0.0))
     track = Box(100, 100, 20, 50)
     v.seen = True
     for _ in range(5):  # a confident tracker survives any number of misses
@@ -75,6 +75,25 @@ def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalik
     assert v.judge(beside, 0.3, track, 0.2).event == "verify:lookalike"  # not confident enough
     assert v.judge(beside, 0.9, track, 0.2).action == KEEP
     assert v.judge(beside, 0.9, track, 0.2).action == REINIT
+
+
+def test_an_unsure_tracker_off_its_target_is_reinitialised_at_the_first_check() -> None:
+    v = Verification(_reinit(verify_failures=2, disagree_conf=0.5, unsure_score=0.9,
+                             appearance_max_distance=0.45))
+    track, found = Box(100, 100, 20, 50), Box(150, 100, 20, 50)  # apart: the rider slipped out of the box
+    # Score 0.8 < 0.9, the track fails the colour check (0.6 > 0.45), the detection passes it (0.3).
+    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3).action == REINIT
+    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3).event == "verify:moved"
+    # Any one condition missing: an ordinary disagreement (counted: REINIT only at the second).
+    assert v.judge(found, 0.9, track, 0.95, 0.6, 0.3).event == "verify:disagree"  # the tracker is sure
+    v.disagreements = 0
+    assert v.judge(found, 0.9, track, 0.8, 0.44, 0.3).action == KEEP  # the track passes the colour check
+    v.disagreements = 0
+    assert v.judge(found, 0.9, track, 0.8, 0.7, 0.5).action == KEEP  # the detection fails it
+    v.disagreements = 0
+    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3, track_unlike=False).action == KEEP  # template vouches
+    v.disagreements = 0
+    assert v.judge(found, 0.3, track, 0.8, 0.6, 0.3).event == "verify:lookalike"  # an unsure detection
 
 
 def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector_has_seen() -> None:
@@ -139,6 +158,20 @@ def test_acquisition_skips_the_detection_the_tracker_refused() -> None:
     assert pick_target([near, beside], lost, frame, (0,), model) is near
     refused = DetectionRequest(3, ACQUIRE, track, lost_s=1.0, exclude=Box(25, 21, 30, 60))  # near, moved
     assert pick_target([near, beside], refused, frame, (0,), model) is beside
+
+
+def test_the_acquisition_gate_reaches_as_far_as_the_target_can_have_moved() -> None:
+    frame = np.zeros((200, 400, 3), np.uint8)
+    frame[:, :, 2] = 255
+    track = Box(20, 20, 30, 40)  # diagonal 50: the gate at lost_s 0 is 2 diagonals, 100 px
+    model = AppearanceModel(max_distance=1.0)
+    model.learn(frame, track)
+    ahead = Detection(Box(170, 20, 30, 40), 0, 0.9)  # 150 px on
+    assert pick_target([ahead], DetectionRequest(2, ACQUIRE, track), frame, (0,), model) is None
+    reach = DetectionRequest(2, ACQUIRE, track, reach_px=49.0)  # 100 + 49 < 150
+    assert pick_target([ahead], reach, frame, (0,), model) is None
+    reach = DetectionRequest(2, ACQUIRE, track, reach_px=51.0)
+    assert pick_target([ahead], reach, frame, (0,), model) is ahead
 
 
 def test_the_targets_shape_is_the_median_aspect_of_boxes_not_cut_by_the_frame_edge() -> None:

@@ -8,6 +8,7 @@ tracker sent, else the most confident detection of the target classes).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -33,7 +34,8 @@ class DetectionRequest:
     """Tracker -> detector: find the target (acquire) or check the tracked box (verify).
 
     `lost_s`: seconds since the target was lost (widens the acquisition gate); `full_frame`: run on the
-    whole frame rather than on a crop around `box`.
+    whole frame rather than on a crop around `box`; `reach_px`: how far the target may have moved since
+    the detector last confirmed it, at the speed it was moving (widens the gate and the crop by that).
     """
 
     request_id: int
@@ -44,14 +46,15 @@ class DetectionRequest:
     target_id: int = 0  # changes with each ground-station selection: a new target to learn
     learn: bool = True  # the track descends from the selection: an agreeing check may teach the template
     exclude: Box | None = None  # acquire: someone the tracker refused (not the target): pick anyone else
+    reach_px: float = 0.0
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         b, e = self.box, self.exclude
         mailbox.post(
-            [self.request_id, self.purpose, 1.0 if b else 0.0, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
+            [self.request_id, self.purpose, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
              self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0,
-             *((e.x, e.y, e.w, e.h) if e else (0,) * 4)]
+             *((e.x, e.y, e.w, e.h) if e else (0,) * 4), self.reach_px]
         )
 
     @classmethod
@@ -61,9 +64,10 @@ class DetectionRequest:
         if got is None or got[0] == 0:
             return None
         v = got[1]
-        box = Box(v[3], v[4], v[5], v[6]) if v[2] else None
-        exclude = Box(v[11], v[12], v[13], v[14]) if v[13] > 0 and v[14] > 0 else None
-        return cls(int(v[0]), int(v[1]), box, float(v[7]), bool(v[8]), int(v[9]), bool(v[10]), exclude)
+        box = Box(v[2], v[3], v[4], v[5]) if v[4] > 0 and v[5] > 0 else None  # boxes have an area
+        exclude = Box(v[10], v[11], v[12], v[13]) if v[12] > 0 and v[13] > 0 else None
+        return cls(int(v[0]), int(v[1]), box, float(v[6]), bool(v[7]), int(v[8]), bool(v[9]), exclude,
+                   float(v[14]))
 
 
 @dataclass(frozen=True)
@@ -263,7 +267,7 @@ def pick_target(
     if not matching:
         return None
     if request.box is not None:
-        jump = widened_jump(request.lost_s, gate_growth_per_s)
+        jump = widened_jump(request.lost_s, gate_growth_per_s) + request.reach_px / max(math.hypot(request.box.w, request.box.h), 1e-9)
         shape = appearance.shape or request.box  # the last box may have drifted out of shape
         matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
         gated = [(dist, d) for dist, d in matching

@@ -198,6 +198,14 @@ class Verification:
         if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
             return Verdict(KEEP, "verify:lookalike")
+        if (moved and score is not None and score < self.s.unsure_score and track_unlike is not False
+                and target_distance <= self.s.appearance_max_distance < track_distance):
+            # The tracker is unsure, the track fails the target's colour check where the detection
+            # passes it, and the tracker's template does not vouch for the track: the tracker is slipping
+            # off its target (a fast rider), which the next check may no longer find near the track.
+            # Now, not after `verify_failures` checks.
+            self.disagreements = 0
+            return Verdict(REINIT, "verify:moved")
         if now is not None and now - self.counted_ts < self.s.verify_interval_s:
             return Verdict(KEEP, "verify:disagree")  # an early check: it does not count
         if now is not None:

@@ -185,6 +185,15 @@ class ReinitSettings:
         min=0.0,
         max=1.0,
     )
+    unsure_score: float = opt(
+        0.9,
+        "a tracker score below this means the tracker is unsure of its box: a check whose detection "
+        "passes the target's colour check where the track fails it then re-initialises at once "
+        "(NanoTrack's score stays above 0.9 on background but drops when a fast target slips out; "
+        "0: never)",
+        min=0.0,
+        max=1.0,
+    )
     absence_checks: int = opt(
         2,
         "consecutive checks finding no target near the track (while the tracker is not confident, or "

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -34,7 +34,7 @@ import numpy as np
 from flycamd import trackers
 from flycamd.core import Box, TrackResult, TrackState
 from flycamd.daemon import metrics
-from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer, DetectionRequest
+from flycamd.daemon.detector import ACQUIRE, EDGE_MARGIN_PX, VERIFY, DetectionAnswer, DetectionRequest
 from flycamd.daemon.policy import (
     LOSE,
     REINIT,
@@ -54,6 +54,7 @@ HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track
 RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the target again
 FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # for this long after an absence only the unseen tracker's place can bring it back
+MOTION_WINDOW_S = 1.0  # the target's speed is its published box's net motion over this long
 
 
 class DetectorLink(Protocol):
@@ -138,6 +139,11 @@ class TrackRun:
         self.hidden: OrderedDict[int, Box] | None = None
         self._like_run = 0
         self._refused: Box | None = None  # the last detection refused as someone else
+        self._exited = False  # the target went absent at the frame's edge
+        self._edge_ts: float | None = None  # when a published box last touched the frame's edge
+        self._frame_size = (0, 0)
+        self.motion: deque[tuple[float, float, float]] = deque()  # (time, centre x, y) of published boxes
+        self.confirmed: tuple[float, Box] | None = None  # when and where the target was last placed
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -172,6 +178,7 @@ class TrackRun:
 
     def _process(self, index: int, frame: np.ndarray) -> TrackResult | None:
         height, width = frame.shape[:2]
+        self._frame_size = (width, height)
         if self.pending_selection is not None:
             selection, self.pending_selection = self.pending_selection, None
             handled = self._apply_selection(selection, index, frame)
@@ -212,6 +219,7 @@ class TrackRun:
         self.acquisition.reset(self.clock())
         self.pending = None
         self.hidden, self._like_run = OrderedDict(), 0
+        self._exited = self._edge_ts is not None and self.clock() - self._edge_ts <= MOTION_WINDOW_S
         self._set_state(TrackState.LOST, "verify:absent")
 
     def _hidden_update(self, index: int, frame: np.ndarray, result: TrackResult) -> TrackResult:
@@ -296,7 +304,7 @@ class TrackRun:
             return None
         self.tracker = self.make_tracker()
         self.tracker.init(frame, clipped)
-        self._now_tracking(reason)
+        self._now_tracking(reason, clipped)
         self._template_on_init(reason, frame, clipped)
         return TrackResult(clipped, True, None)
 
@@ -307,7 +315,7 @@ class TrackRun:
         if reason in ("select", "initial_box", "start") or not self.patches.views:
             self.patches.start(frame, box)
 
-    def _now_tracking(self, reason: str) -> None:
+    def _now_tracking(self, reason: str, box: Box | None) -> None:
         metrics.REINITS.labels(reason=reason).inc()
         if reason in ("select", "initial_box", "start"):
             self.trusted = True
@@ -315,6 +323,10 @@ class TrackRun:
             self.trusted = False
         self.ever_tracked = True
         self.hidden, self._like_run, self._refused = None, 0, None
+        self.confirmed = (self.clock(), box) if box is not None else None
+        if reason in ("select", "initial_box", "start"):
+            self.motion.clear()
+            self._edge_ts = None
         self.loss.reset()
         self.verification.reset(self.clock())
         self.pending = None
@@ -363,7 +375,8 @@ class TrackRun:
                 # A short absence is most often the detector missing a target that changed its look,
                 # or a target that is back where the tracker is: someone elsewhere is then more likely
                 # a look-alike than the target. So is anyone while the unseen box looks like it.
-                held = self.acquisition.lost_for(self.clock()) < HIDDEN_HOLD_S
+                held = (self._exited and self.acquisition.lost_for(self.clock()) < HIDDEN_HOLD_S
+                        and not self._like_on(answer.frame_index, answer.target))
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
@@ -393,6 +406,8 @@ class TrackRun:
             # The detector confirms this view of the target; a box the template finds unlike is never
             # learnt (a detection overlapping a track on background must not teach the background).
             self.patches.learn(checked, tracked, track_d)
+        if verdict.event == "verify:agree":
+            self.confirmed = (answer.capture_ts, tracked)
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
@@ -413,6 +428,16 @@ class TrackRun:
             return False
         frame = self.read_frame(index)
         return frame is not None and self.patches.unlike(self.patches.distance(frame, box), margin) is True
+
+    def _at_edge(self, box: Box) -> bool:
+        width, height = self._frame_size
+        m = EDGE_MARGIN_PX
+        return box.x <= m or box.y <= m or box.x + box.w >= width - m or box.y + box.h >= height - m
+
+    def _like_on(self, index: int, box: Box) -> bool:
+        """The template says `box` on frame `index` looks like the target (False without evidence)."""
+        frame = self.read_frame(index) if self.patches is not None else None
+        return frame is not None and self.patches.unlike(self.patches.distance(frame, box)) is False
 
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
@@ -439,7 +464,7 @@ class TrackRun:
                 self.tracker, result = got
                 logger.info("frame %d: re-initialised (%s) on frame %d at %s, caught up %d frames in "
                             "%.0f ms to %s", index, reason, k, box, lag, catchup_s * 1e3, result.box)
-                self._now_tracking(reason)
+                self._now_tracking(reason, result.box)
                 self._template_on_init(reason, frame, result.box)
                 return self._checked(result, frame.shape[1], frame.shape[0])
         logger.info("frame %d: re-initialised (%s) on the newest frame with the box of frame %d: %s",
@@ -459,7 +484,8 @@ class TrackRun:
                 return
             box = self.last_box
             full = self.acquisition.full_frame(box is not None)
-            request = DetectionRequest(0, ACQUIRE, box, self.acquisition.lost_for(now), full)
+            request = DetectionRequest(0, ACQUIRE, box, self.acquisition.lost_for(now), full,
+                                       reach_px=self.reach(now))
         else:
             if not self.verification.due(now):
                 return
@@ -467,7 +493,7 @@ class TrackRun:
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
                                    request.full_frame, self.target_id, self.trusted,
-                                   self._refused if request.purpose == ACQUIRE else None)
+                                   self._refused if request.purpose == ACQUIRE else None, request.reach_px)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
@@ -477,12 +503,33 @@ class TrackRun:
         box = result.box if result is not None and result.has_hypothesis else None
         if box is not None:
             self.last_box = box
+            if self.state == TrackState.TRACKING:
+                now = self.clock()
+                self.motion.append((now, *box.centre()))
+                if self._at_edge(box):
+                    self._edge_ts = now
+                while self.motion and now - self.motion[0][0] > MOTION_WINDOW_S:
+                    self.motion.popleft()
         self.history[index] = (box, result.confidence if result is not None else None,
                                self._distance if box is not None else None)
         while len(self.history) > HISTORY_FRAMES:
             self.history.popitem(last=False)
         self._maybe_request()
         return box
+
+    def velocity(self) -> tuple[float, float]:
+        """The target's velocity (px/s): its published box's net motion over the last `MOTION_WINDOW_S`
+        of tracking ((0, 0) until it has a tenth of a second of motion)."""
+        if len(self.motion) < 2 or self.motion[-1][0] - self.motion[0][0] < 0.1:
+            return 0.0, 0.0
+        (t0, x0, y0), (t1, x1, y1) = self.motion[0], self.motion[-1]
+        return (x1 - x0) / (t1 - t0), (y1 - y0) / (t1 - t0)
+
+    def reach(self, now: float) -> float:
+        """How far (px) the target may have gone since it was last placed, at its speed."""
+        if self.confirmed is None:
+            return 0.0
+        return float(np.hypot(*self.velocity())) * max(0.0, now - self.confirmed[0])
 
     def _set_state(self, state: TrackState, event: str = "") -> None:
         if event:
