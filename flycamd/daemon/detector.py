@@ -267,7 +267,8 @@ def pick_target(
     if not matching:
         return None
     if request.box is not None:
-        jump = widened_jump(request.lost_s, gate_growth_per_s) + request.reach_px / max(math.hypot(request.box.w, request.box.h), 1e-9)
+        diagonal = max(math.hypot(request.box.w, request.box.h), 1e-9)
+        jump = widened_jump(request.lost_s, gate_growth_per_s) + request.reach_px / diagonal  # in diagonals
         shape = appearance.shape or request.box  # the last box may have drifted out of shape
         matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
         gated = [(dist, d) for dist, d in matching
