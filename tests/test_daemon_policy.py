@@ -49,7 +49,8 @@ def test_acquisition_asks_for_the_whole_frame_every_nth_request_and_paces_empty_
     acq = Acquisition(search_interval_s=0.05, full_frame_every=3)
     acq.reset(now=10.0)
     assert [acq.full_frame(True) for _ in range(6)] == [False, False, True, False, False, True]
-    assert acq.full_frame(False)  # no last box: always the whole frame
+    acq.reset(now=10.0)  # no last box: the frame's centre at native resolution, then the whole frame
+    assert [acq.full_frame(False) for _ in range(4)] == [False, True, False, True]
     assert acq.lost_for(12.5) == pytest.approx(2.5)
     acq.nothing_found(11.0)
     assert not acq.due(11.04) and acq.due(11.05)
@@ -184,3 +185,25 @@ def test_the_targets_shape_is_the_median_aspect_of_boxes_not_cut_by_the_frame_ed
     model.learn(frame, Box(50, 170, 30, 30))  # cut by the bottom edge: a partial view
     model.learn(frame, Box(60, 60, 50, 50))  # one odd box (aspect 1) barely moves the median
     assert model.shape.w / model.shape.h == pytest.approx(0.55)  # median of 0.4, 0.5, 0.6, 1.0
+
+
+def test_a_search_without_a_last_box_looks_at_the_frame_centre_at_native_resolution() -> None:
+    from flycamd import detectors
+    from flycamd.daemon.detector import DetectorService
+
+    class Spy:  # the built-in HOG people detector, recording what it is shown
+        def __init__(self) -> None:
+            self.inner, self.shown, self.input_size = detectors.create_detector("hog"), [], 416
+
+        def detect(self, image: np.ndarray) -> list:
+            self.shown.append(image.copy())
+            return self.inner.detect(image)
+
+    spy = Spy()
+    service = DetectorService(spy, DaemonConfig())
+    frame = np.random.default_rng(1).integers(0, 256, (720, 1280, 3), dtype=np.uint8)
+    service.detect(frame, DetectionRequest(1, ACQUIRE, None, full_frame=False))
+    service.detect(frame, DetectionRequest(2, ACQUIRE, None, full_frame=True))
+    centre, whole = spy.shown
+    assert np.array_equal(centre, frame[152:568, 432:848])  # 416 x 416 about (640, 360)
+    assert np.array_equal(whole, frame)

@@ -320,12 +320,15 @@ class DetectorService:
         """Detections for the request, in the frame's pixels."""
         from flycamd.core import Detection
 
-        if request.box is None or request.full_frame or self.reinit.crop_scale <= 0:
+        if request.full_frame or self.reinit.crop_scale <= 0:
             return self.detector.detect(frame)
         height, width = frame.shape[:2]
-        grow = 1.0 + self.reinit.gate_growth_per_s * request.lost_s
-        side = max(self.crop_px, self.reinit.crop_scale * grow * max(request.box.w, request.box.h))
-        x0, y0, x1, y1 = crop_around(request.box, width, height, side)
+        if request.box is None:  # nobody tracked yet: the frame's centre at native resolution
+            x0, y0, x1, y1 = crop_around(Box(width / 2, height / 2, 0, 0), width, height, self.crop_px)
+        else:
+            grow = 1.0 + self.reinit.gate_growth_per_s * request.lost_s
+            side = max(self.crop_px, self.reinit.crop_scale * grow * max(request.box.w, request.box.h))
+            x0, y0, x1, y1 = crop_around(request.box, width, height, side)
         found = self.detector.detect(np.ascontiguousarray(frame[y0:y1, x0:x1]))
         return [Detection(Box(d.box.x + x0, d.box.y + y0, d.box.w, d.box.h), d.class_id, d.confidence,
                           d.class_name) for d in found]

@@ -69,9 +69,10 @@ class LossPolicy:
 class Acquisition:
     """Detection requests while no target is tracked: paced, around the last box, whole frame sometimes.
 
-    Every `full_frame_every`-th request (and every request without a last box) asks for the whole
-    frame; the others ask for a crop around the last box, which the detector sees at native resolution
-    (small people in drone footage vanish in a downscaled whole frame).
+    Every `full_frame_every`-th request asks for the whole frame; the others ask for a crop around the
+    last box, which the detector sees at native resolution (small people in drone footage vanish in a
+    downscaled whole frame). Without a last box (nobody tracked yet) the requests alternate between a
+    crop at the frame's centre, where the camera is pointed at its customer, and the whole frame.
     """
 
     def __init__(self, search_interval_s: float, full_frame_every: int) -> None:
@@ -96,7 +97,9 @@ class Acquisition:
     def full_frame(self, have_box: bool) -> bool:
         """Whether the next request covers the whole frame (counts the request)."""
         self.count += 1
-        return not have_box or self.count % self.full_frame_every == 0
+        if not have_box:
+            return self.count % 2 == 0
+        return self.count % self.full_frame_every == 0
 
     def lost_for(self, now: float) -> float:
         """Seconds since the target was lost (0 when never tracked)."""
