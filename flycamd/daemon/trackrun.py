@@ -372,11 +372,10 @@ class TrackRun:
                 if unseen is not None and answer.target.iou(unseen) >= 0.3:
                     self._unhide("recovered:detector")  # found where the unseen tracker is
                     return None
-                # A short absence is most often the detector missing a target that changed its look,
-                # or a target that is back where the tracker is: someone elsewhere is then more likely
-                # a look-alike than the target. So is anyone while the unseen box looks like it.
-                held = (self._exited and self.acquisition.lost_for(self.clock()) < HIDDEN_HOLD_S
-                        and not self._like_on(answer.frame_index, answer.target))
+                # Shortly after the target left the frame at its edge, someone elsewhere is someone
+                # else (a target that vanished mid-frame may be anywhere in the gate). So is anyone
+                # while the unseen box looks like the target.
+                held = self._exited and self.acquisition.lost_for(self.clock()) < HIDDEN_HOLD_S
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
@@ -433,11 +432,6 @@ class TrackRun:
         width, height = self._frame_size
         m = EDGE_MARGIN_PX
         return box.x <= m or box.y <= m or box.x + box.w >= width - m or box.y + box.h >= height - m
-
-    def _like_on(self, index: int, box: Box) -> bool:
-        """The template says `box` on frame `index` looks like the target (False without evidence)."""
-        frame = self.read_frame(index) if self.patches is not None else None
-        return frame is not None and self.patches.unlike(self.patches.distance(frame, box)) is False
 
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
