@@ -34,8 +34,9 @@ class DetectionRequest:
     """Tracker -> detector: find the target (acquire) or check the tracked box (verify).
 
     `lost_s`: seconds since the target was lost (widens the acquisition gate); `full_frame`: run on the
-    whole frame rather than on a crop around `box`; `reach_px`: how far the target may have moved since
-    the detector last confirmed it, at the speed it was moving (widens the gate and the crop by that).
+    whole frame rather than on a crop around `box` (with no box: a crop at the frame's centre);
+    `reach_px`: how far the target may have moved since it was last placed, at the speed it was moving
+    (widens the acquisition gate by that; not the crop).
     """
 
     request_id: int
