@@ -184,9 +184,7 @@ class AppearanceModel:
         hist = self.histogram(frame, box)
         if hist is None:
             return
-        x1, y1, x2, y2 = box.corners()
-        m = EDGE_MARGIN_PX
-        if x1 > m and y1 > m and x2 < frame.shape[1] - m and y2 < frame.shape[0] - m and box.h > 0:
+        if not at_frame_edge(box, frame.shape[1], frame.shape[0]) and box.h > 0:
             # a box cut by the frame's edge shows part of the target, not its shape
             self.aspects = [*self.aspects[-(MAX_ASPECTS - 1):], box.w / box.h]
         if not self.views:
@@ -208,6 +206,13 @@ class AppearanceModel:
 
 
 EDGE_MARGIN_PX = 4  # a box this close to the frame's edge may be cut by it
+
+
+def at_frame_edge(box: Box, width: int, height: int) -> bool:
+    """The box reaches within `EDGE_MARGIN_PX` of the frame's edge (it may be cut by it)."""
+    x1, y1, x2, y2 = box.corners()
+    m = EDGE_MARGIN_PX
+    return x1 <= m or y1 <= m or x2 >= width - m or y2 >= height - m
 MAX_ASPECTS = 9  # boxes whose median aspect is the target's shape
 EXCLUDE_IOU = 0.3  # a detection overlapping the refused box this much is the one refused
 MAX_ASPECT_CHANGE = 1.8  # a detection of another shape than the target (a whole person for a face) is not it

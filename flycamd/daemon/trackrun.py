@@ -34,7 +34,7 @@ import numpy as np
 from flycamd import trackers
 from flycamd.core import Box, TrackResult, TrackState
 from flycamd.daemon import metrics
-from flycamd.daemon.detector import ACQUIRE, EDGE_MARGIN_PX, VERIFY, DetectionAnswer, DetectionRequest
+from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer, DetectionRequest, at_frame_edge
 from flycamd.daemon.policy import (
     LOSE,
     REINIT,
@@ -429,11 +429,6 @@ class TrackRun:
         frame = self.read_frame(index)
         return frame is not None and self.patches.unlike(self.patches.distance(frame, box), margin) is True
 
-    def _at_edge(self, box: Box) -> bool:
-        width, height = self._frame_size
-        m = EDGE_MARGIN_PX
-        return box.x <= m or box.y <= m or box.x + box.w >= width - m or box.y + box.h >= height - m
-
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
             return self.history[index]
@@ -501,7 +496,7 @@ class TrackRun:
             if self.state == TrackState.TRACKING:
                 now = self.clock()
                 self.motion.append((now, *box.centre()))
-                if self._at_edge(box):
+                if at_frame_edge(box, *self._frame_size):
                     self._edge_ts = now
                 while self.motion and now - self.motion[0][0] > MOTION_WINDOW_S:
                     self.motion.popleft()
