@@ -148,15 +148,12 @@ class _Link:
         return got
 
 
-def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_it(models_dir) -> None:
-    background = _background()
-    frames = {}
-    for k in range(1, 61):
-        box = Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)
-        frames[k] = background.copy() if 26 <= k <= 45 else _with_target(background, box)
+def _nano_run(frames: dict, verify_interval_s: float):  # noqa: ANN202
+    """NanoTrack in a TrackRun over `frames` at 25 fps with the template on, no auto-acquisition, two
+    misses for an absence, the detector answered by the test: (run, link, step(k), now)."""
     cfg = DaemonConfig()
     for key, value in {"tracker.name": "nano", "reinit.patch_check": True, "reinit.auto_acquire": False,
-                       "reinit.verify_interval_s": 0.6, "reinit.absence_checks": 2}.items():
+                       "reinit.verify_interval_s": verify_interval_s, "reinit.absence_checks": 2}.items():
         cfg = replace_path(cfg, key, value)
     now = [0.0]
     link = _Link()
@@ -169,6 +166,16 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
         run.finish(k, s.result)
         return s
 
+    return run, link, step, now
+
+
+def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_it(models_dir) -> None:
+    background = _background()
+    frames = {}
+    for k in range(1, 61):
+        box = Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)
+        frames[k] = background.copy() if 26 <= k <= 45 else _with_target(background, box)
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.6)
     run.start(1, frames[1], Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h))
     run.finish(1, None)
     for k in range(2, 26):
@@ -210,22 +217,8 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
     background = _background()
     frames = {k: _with_target(background, Box(start_x + k, TARGET.y, TARGET.w, TARGET.h)) if k < 26
               else background.copy() for k in range(1, 61)}
-    cfg = DaemonConfig()
-    for key, value in {"tracker.name": "nano", "reinit.patch_check": True, "reinit.auto_acquire": False,
-                       "reinit.verify_interval_s": 0.2, "reinit.absence_checks": 2}.items():
-        cfg = replace_path(cfg, key, value)
-    now = [0.0]
-    link = _Link()
-    run = TrackRun(cfg, frames.get, link, clock=lambda: now[0])
-    run.verification.seen = True
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.2)
     agreed = []
-
-    def step(k: int):  # noqa: ANN202
-        now[0] = (k - 1) / 25
-        s = run.process(k, frames[k])
-        run.finish(k, s.result)
-        return s
-
     run.start(1, frames[1], Box(start_x + 1, TARGET.y, TARGET.w, TARGET.h))
     run.finish(1, None)
     for k in range(2, 29):
