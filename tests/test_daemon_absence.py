@@ -46,7 +46,7 @@ def test_patch_distance_is_zero_for_the_learnt_view_two_for_its_negative() -> No
     frame = _with_target(_background(), TARGET)
     t = PatchTemplate(sd=3.0, floor=0.3)
     assert t.distance(frame, TARGET) is None  # nothing learnt
-    t.start(frame, TARGET)
+    t.start(frame, TARGET, 0.0)
     grey, colour = t.distance(frame, TARGET)
     assert grey == pytest.approx(0.0, abs=1e-5) and colour == pytest.approx(0.0, abs=1e-5)
     negative = 255 - frame
@@ -61,9 +61,9 @@ def test_patch_distance_is_zero_for_the_learnt_view_two_for_its_negative() -> No
 def test_both_channels_must_agree_unless_one_is_far_off() -> None:
     frame = _with_target(_background(), TARGET)
     t = PatchTemplate(sd=3.0, floor=0.0)
-    t.start(frame, TARGET)
+    t.start(frame, TARGET, 0.0)
     for d in ((0.1, 0.1), (0.2, 0.1), (0.1, 0.2), (0.2, 0.2)):
-        t.observe(d)
+        t.observe(d, 0.1)
     # per channel: mean 0.15, sd 0.05, threshold 0.3; excess = 3 x (d - 0.15) / 0.15
     assert t.unlike((0.31, None)) is True and t.unlike((None, 0.29)) is False  # one channel alone
     assert t.unlike((0.35, 0.15)) is False  # excesses 4 and 0: mean 2 < 3
@@ -74,26 +74,26 @@ def test_both_channels_must_agree_unless_one_is_far_off() -> None:
 def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
     frame = _with_target(_background(), TARGET)
     t = PatchTemplate(sd=3.0, floor=0.3)
-    t.start(frame, TARGET)
-    for d in (0.1, 0.1, 0.2):
+    t.start(frame, TARGET, 10.0)
+    for i, d in enumerate((0.1, 0.1, 0.2)):
         assert t.unlike(0.9) is None  # fewer than 3 calibration distances: no evidence
-        t.observe(d)
-    t.observe(0.2)
-    t.observe(0.15)
-    t.observe(5.0)  # past the warm-up (5 frames): not a calibration distance
+        t.observe(d, 10.1 + 0.1 * i)
+    t.observe(0.2, 10.4)
+    t.observe(0.15, 10.5)
+    t.observe(5.0, 10.51)  # past the warm-up (0.5 s after the selection): not a calibration distance
     # mean 0.15, population sd sqrt(0.002) = 0.0447: 0.15 + 3 x 0.0447 = 0.284 < floor 0.3
     assert t.threshold() == pytest.approx(0.3)
     assert PatchTemplate(1.0, 0.0).threshold() is None
     loose = PatchTemplate(sd=1.0, floor=0.0)
-    loose.start(frame, TARGET)
+    loose.start(frame, TARGET, 0.0)
     for d in (0.1, 0.1, 0.2, 0.2, 0.15):
-        loose.observe(d)
+        loose.observe(d, 0.2)
     assert loose.threshold() == pytest.approx(0.15 + np.sqrt(0.002))
     assert loose.unlike(0.2) is True and loose.unlike(0.19) is False
     varied = PatchTemplate(sd=3.0, floor=0.3, ceiling=0.6)
-    varied.start(frame, TARGET)
+    varied.start(frame, TARGET, 0.0)
     for d in (0.2, 0.6, 0.4, 0.8, 0.3):
-        varied.observe(d)
+        varied.observe(d, 0.2)
     assert varied.threshold() > 0.6 and varied.unlike(1.5) is None  # too varied to tell
     assert not varied.colour_varies()  # no colour calibrated: nothing known of its variation
     for d in ((0.2, 0.2), (0.6, 0.7), (0.4, 0.3), (0.8, 0.9), (0.3, 0.2)):
@@ -192,12 +192,16 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
     assert s.state == TrackState.TRACKING and s.result.has_hypothesis
     assert sum(r.purpose == VERIFY for r in link.posted) == verify_before + 1  # asked at once, not in 0.6 s
     tracker = run.tracker
-    for k in (27, 28):  # two detector misses on the checked frames: absent
+    # Detector misses on every check (asked at once, frame after frame): absent once they span
+    # absence_span_s, 0.3 s: the first at frame 27 (1.04 s), absent at frame 35 (1.36 s), not at 34 (1.32 s).
+    for k in range(27, 36):
         rid = link.posted[-1].request_id
         link.answer = DetectionAnswer(rid, VERIFY, k - 1, now[0], 0, None, 0.0, 0.03)
         s = step(k)
-    assert s.state == TrackState.LOST and s.event == "verify:absent" and s.result.box is None
-    for k in range(29, 46):
+        assert (s.state, s.event) == ((TrackState.TRACKING, "verify:miss") if k < 35
+                                      else (TrackState.LOST, "verify:absent"))
+    assert s.result.box is None
+    for k in range(36, 46):
         s = step(k)
         assert s.state == TrackState.LOST and (s.result is None or s.result.box is None)  # no box shown
     assert run.tracker is tracker and run.hidden  # ...but the same tracker runs on, unseen
@@ -211,9 +215,26 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
     assert run.tracker is tracker  # recovered, not re-initialised
 
 
+def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_its_own_frame(
+        models_dir) -> None:
+    background = _background()
+    frames = {k: _with_target(background, Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)) for k in range(1, 30)}
+    run, _, step, _ = _nano_run(frames, verify_interval_s=0.0)
+    run.select(("select", Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h).to_relative(W, H), 1))
+    assert step(1).event == "init:select"
+    # the distance on the frame the template was taken from is 0 by construction: not a sample
+    assert run.patches.grey.normal == [] and run.patches.colour.normal == []
+    for k in range(2, 30):  # frame k at (k - 1) / 25 s: frames 2..13 are within 0.5 s of the selection
+        step(k)
+    assert len(run.patches.grey.normal) == 12 and len(run.patches.colour.normal) == 12
+    assert 0.0 < min(run.patches.grey.normal)
+
+
 def _absent_after_25_frames(start_x: int):  # noqa: ANN202
     """NanoTrack on the target moving right 1 px per frame at 25 fps from `start_x`; every check agrees
-    until frame 25; the target is gone from frame 26 and two misses make it absent (frame 28)."""
+    until frame 25; the target is gone from frame 26 and the checks miss it: absent at the second miss
+    (frame 28) if it left at the frame's edge, else once the misses span absence_span_s (0.3 s: the
+    first is answered at frame 27, 1.04 s; frame 35, 1.36 s). Returns the frame it became absent."""
     background = _background()
     frames = {k: _with_target(background, Box(start_x + k, TARGET.y, TARGET.w, TARGET.h)) if k < 26
               else background.copy() for k in range(1, 61)}
@@ -221,7 +242,7 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
     agreed = []
     run.start(1, frames[1], Box(start_x + 1, TARGET.y, TARGET.w, TARGET.h))
     run.finish(1, None)
-    for k in range(2, 29):
+    for k in range(2, 40):
         if link.posted and link.posted[-1].request_id != getattr(link, "answered", 0):
             link.answered = link.posted[-1].request_id
             if k - 1 < 26:  # the check (on the previous frame) agrees
@@ -233,12 +254,15 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
         s = step(k)
         if k == 25:
             velocity = run.velocity()
+        if s.state == TrackState.LOST:
+            break
     assert s.state == TrackState.LOST and s.event == "verify:absent"
-    return run, link, step, velocity, agreed, now
+    return run, link, step, velocity, agreed, now, k
 
 
 def test_the_search_reaches_as_far_as_the_target_can_have_gone_at_its_speed(models_dir) -> None:
-    run, link, _, velocity, agreed, now = _absent_after_25_frames(100)
+    run, link, _, velocity, agreed, now, absent_at = _absent_after_25_frames(100)
+    assert absent_at == 35  # vanished mid-frame: the misses span 0.3 s
     vx, vy = velocity
     assert vx == pytest.approx(25.0, abs=3.0) and vy == pytest.approx(0.0, abs=3.0)  # 1 px x 25 fps
     request = link.posted[-1]
@@ -253,10 +277,12 @@ def test_someone_elsewhere_is_held_off_for_a_while_only_after_the_target_left_th
         models_dir, start_x, taken) -> None:
     # Mid-frame the target vanished (an occlusion, a slip of the tracker): a detection elsewhere may be
     # it. At the frame's edge it left: someone elsewhere within HIDDEN_HOLD_S is someone else.
-    run, link, step, _, _, now = _absent_after_25_frames(start_x)
+    run, link, step, _, _, now, absent_at = _absent_after_25_frames(start_x)
     assert run._exited is not taken
+    assert absent_at == (35 if taken else 28)  # at the edge the second miss makes it absent at once
     elsewhere = Box(-8, TARGET.y, TARGET.w, TARGET.h)  # cut by the edge: the template gives no evidence
-    link.answer = DetectionAnswer(link.posted[-1].request_id, ACQUIRE, 28, now[0], 1, elsewhere, 0.9, 0.03)
-    s = step(29)
+    link.answer = DetectionAnswer(link.posted[-1].request_id, ACQUIRE, absent_at, now[0], 1, elsewhere,
+                                  0.9, 0.03)
+    s = step(absent_at + 1)
     assert (s.state == TrackState.TRACKING) is taken
     assert (s.event == "init:lost") is taken

@@ -110,6 +110,24 @@ def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector
     assert v.judge(None, 0.0, None, 0.1).event == "verify:stale"
 
 
+def test_misses_make_an_absence_only_when_they_span_absence_span_s_unless_the_target_was_leaving() -> None:
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2, absence_span_s=0.3))
+    track = Box(100, 100, 20, 50)
+    assert v.judge(track, 0.9, track, 0.1, now=0.5).event == "verify:agree"
+
+    def miss(now: float, leaving: bool = False) -> str:
+        return v.judge(None, 0.0, track, 0.1, track_distance=0.8, now=now, leaving=leaving).event
+
+    # checks asked at once land on nearly the same frame: 0.07 and 0.29 s after the first miss are
+    # not yet 0.3 s of absence; 0.30 s is
+    assert [miss(1.0), miss(1.07), miss(1.29), miss(1.30)] == ["verify:miss"] * 3 + ["verify:absent"]
+    # a target leaving at the frame's edge: the second miss, however soon
+    assert [miss(2.0), miss(2.04, leaving=True)] == ["verify:miss", "verify:absent"]
+    # a detection in between starts the span afresh
+    assert miss(3.0) == "verify:miss" and v.judge(track, 0.9, track, 0.1, now=3.1).event == "verify:agree"
+    assert [miss(3.2), miss(3.45), miss(3.55)] == ["verify:miss", "verify:miss", "verify:absent"]
+
+
 def _patch(colour: tuple[int, int, int]) -> np.ndarray:
     frame = np.zeros((100, 200, 3), np.uint8)
     frame[:, :100] = colour

@@ -15,6 +15,7 @@ Each piece is plain data + a decision; the loop (`flycamd.daemon.trackrun.TrackR
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -131,6 +132,7 @@ class Verification:
         self.due_ts = 0.0
         self.disagreements = 0
         self.misses = 0
+        self.first_miss_ts: float | None = None
         self.seen = False  # the detector has confirmed this target at least once: its misses mean something
         self.counted_ts = 0.0  # when a disagreement last counted: at most one per interval
 
@@ -159,7 +161,7 @@ class Verification:
     def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
               score: float | None, track_distance: float = -1.0, target_distance: float = -1.0,
               track_unlike: bool | None = None, now: float | None = None,
-              colour_varies: bool = False) -> Verdict:
+              colour_varies: bool = False, leaving: bool = False) -> Verdict:
         """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
 
         `track_distance`: the tracked box's colour distance to the target's template (-1: unknown);
@@ -169,7 +171,9 @@ class Verification:
         detector's fixed colour threshold only unless the tracker's calibration shows that the target's
         colour varies too much for any threshold (`colour_varies`: a rider in a jump). `now`: the
         check's time; checks asked for early (a box unlike the target) confirm an absence quickly, but a
-        disagreement counts at most once per `verify_interval_s`, as with regular checks only.
+        disagreement counts at most once per `verify_interval_s`, as with regular checks only, and the
+        misses that make an absence must span `absence_span_s` unless the target was `leaving` (a
+        published box touched the frame's edge in the last second).
         """
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
@@ -182,7 +186,11 @@ class Verification:
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
-            if self.misses < self.s.absence_checks:
+            if self.misses == 1:
+                self.first_miss_ts = now
+            spanned = (leaving or now is None or self.first_miss_ts is None
+                       or now - self.first_miss_ts >= self.s.absence_span_s)
+            if self.misses < self.s.absence_checks or not spanned:
                 return Verdict(KEEP, "verify:miss")
             self.misses = 0
             return Verdict(LOSE, "verify:absent")
@@ -302,7 +310,7 @@ class PatchTemplate:
     """
 
     SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
-    WARMUP_FRAMES = 5  # frames after a selection taken as the target's own look
+    WARMUP_S = 0.5  # the frames tracked this long after a selection are taken as the target's own look
     MIN_INSIDE = 0.9  # a box less inside the frame than this (leaving it, say) is not compared
     MIN_SATURATION = 20.0  # mean HSV saturation below which a box has no colour to speak of
 
@@ -316,7 +324,7 @@ class PatchTemplate:
         """A new target: forget every view."""
         self.grey = _Channel(lambda a, b: 1.0 - float(a @ b), self.sd, self.floor)
         self.colour = _Channel(bhattacharyya, self.sd, self.floor)
-        self.warmup = 0
+        self.warmup_until = -math.inf
 
     @property
     def views(self) -> list[np.ndarray]:
@@ -365,16 +373,18 @@ class PatchTemplate:
         return (self.grey.distance(self.patch(frame, box)),
                 self.colour.distance(self.histogram(frame, box)))
 
-    def start(self, frame: np.ndarray, box: Box) -> None:
-        """A selected target: its first views, and the next frames count as its normal look."""
+    def start(self, frame: np.ndarray, box: Box, now: float) -> None:
+        """A selected target at time `now`: its first views; the frames tracked in the next `WARMUP_S`
+        count as its normal look (by time, not by count, so the calibration does not depend on how
+        many frames the tracker keeps up with)."""
         self.reset()
         self.learn(frame, box, None)
-        self.warmup = self.WARMUP_FRAMES
+        self.warmup_until = now + self.WARMUP_S
 
-    def observe(self, distance: tuple[float | None, float | None] | None) -> None:
-        """A tracked frame's distances; right after a selection they calibrate the thresholds."""
-        if self.warmup > 0 and distance is not None:
-            self.warmup -= 1
+    def observe(self, distance: tuple[float | None, float | None] | None, now: float) -> None:
+        """A tracked frame's distances at time `now` (not of the frame the template was taken from);
+        within `WARMUP_S` of a selection they calibrate the thresholds."""
+        if now <= self.warmup_until and distance is not None:
             self._add_normal(distance)
 
     def learn(self, frame: np.ndarray, box: Box, distance: tuple[float | None, float | None] | None) -> None:

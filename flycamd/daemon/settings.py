@@ -201,6 +201,14 @@ class ReinitSettings:
         min=1,
         max=1000,
     )
+    absence_span_s: float = opt(
+        0.3,
+        "those checks must span at least this many seconds (checks asked for at once land on nearly the "
+        "same frame, and a detector that misses a person on one misses them on the next); not when the "
+        "target was leaving at the frame's edge",
+        min=0.0,
+        max=60.0,
+    )
     disagree_conf: float = opt(
         0.5, "only a detection at least this confident can disagree with (and re-initialise) a track",
         min=0.0, max=1.0,

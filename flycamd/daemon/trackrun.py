@@ -136,6 +136,8 @@ class TrackRun:
         # frame -> (published box, tracker score, the box's template distance)
         self.history: OrderedDict[int, tuple[Box | None, float | None, float | None]] = OrderedDict()
         self._distance: float | None = None  # this frame's template distance
+        self._template_frame: np.ndarray | None = None  # the frame a template was started on, this frame
+        self._unlike: bool | None = None  # this frame's box is unlike the target (template)
         # While the target is absent the tracker keeps running unseen: frame -> its box (None: not hidden)
         self.hidden: OrderedDict[int, Box] | None = None
         self._like_run = 0
@@ -168,12 +170,17 @@ class TrackRun:
         self.last_index = index
         self._event = ""
         self._distance = None
+        self._unlike = None
+        self._template_frame = None
         result = self._process(index, frame)
         if self.patches is not None and self.state == TrackState.TRACKING and result is not None \
                 and result.has_hypothesis:
             self._distance = self.patches.distance(frame, result.box)
-            self.patches.observe(self._distance)
-            if self.patches.unlike(self._distance):  # ask the detector now rather than at the interval
+            if self._template_frame is not frame:  # on the frame it was taken from the distance is 0
+                self.patches.observe(self._distance, self.clock())
+            self._template_frame = None
+            self._unlike = self.patches.unlike(self._distance)
+            if self._unlike:  # ask the detector now rather than at the interval
                 self.verification.schedule(self.clock(), soon=True)
         return Step(result, self.state, self._event)
 
@@ -314,7 +321,8 @@ class TrackRun:
         if self.patches is None or box is None:
             return
         if reason in ("select", "initial_box", "start") or not self.patches.views:
-            self.patches.start(frame, box)
+            self.patches.start(frame, box, self.clock())
+            self._template_frame = frame
 
     def _now_tracking(self, reason: str, box: Box | None) -> None:
         metrics.REINITS.labels(reason=reason).inc()
@@ -400,7 +408,9 @@ class TrackRun:
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
                                           answer.track_distance, answer.target_distance,
                                           track_unlike, self.clock() if self.patches else None,
-                                          self.patches is not None and self.patches.colour_varies())
+                                          self.patches is not None and self.patches.colour_varies(),
+                                          self._edge_ts is not None
+                                          and self.clock() - self._edge_ts <= MOTION_WINDOW_S)
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
             # The detector confirms this view of the target; a box the template finds unlike is never
@@ -495,7 +505,8 @@ class TrackRun:
             self.last_box = box
             if self.state == TrackState.TRACKING:
                 now = self.clock()
-                self.motion.append((now, *box.centre()))
+                if self._unlike is not True:  # a box on something else does not move with the target
+                    self.motion.append((now, *box.centre()))
                 if at_frame_edge(box, *self._frame_size):
                     self._edge_ts = now
                 while self.motion and now - self.motion[0][0] > MOTION_WINDOW_S:
@@ -509,7 +520,9 @@ class TrackRun:
 
     def velocity(self) -> tuple[float, float]:
         """The target's velocity (px/s): its published box's net motion over the last `MOTION_WINDOW_S`
-        of tracking ((0, 0) until it has a tenth of a second of motion)."""
+        of tracking, boxes the template found unlike the target left out (a tracker drifting on the
+        background after the target vanished is not the target's motion); (0, 0) until it has a tenth
+        of a second of motion."""
         if len(self.motion) < 2 or self.motion[-1][0] - self.motion[0][0] < 0.1:
             return 0.0, 0.0
         (t0, x0, y0), (t1, x1, y1) = self.motion[0], self.motion[-1]
