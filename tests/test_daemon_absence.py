@@ -218,7 +218,8 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
 def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_its_own_frame(
         models_dir) -> None:
     background = _background()
-    frames = {k: _with_target(background, Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)) for k in range(1, 30)}
+    frames = {k: _with_target(background, Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h))
+              for k in range(1, 30)}
     run, _, step, _ = _nano_run(frames, verify_interval_s=0.0)
     run.select(("select", Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h).to_relative(W, H), 1))
     assert step(1).event == "init:select"
@@ -227,7 +228,7 @@ def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_
     for k in range(2, 30):  # frame k at (k - 1) / 25 s: frames 2..13 are within 0.5 s of the selection
         step(k)
     assert len(run.patches.grey.normal) == 12 and len(run.patches.colour.normal) == 12
-    assert 0.0 < min(run.patches.grey.normal)
+    assert min(run.patches.grey.normal) > 0.0
 
 
 def _absent_after_25_frames(start_x: int):  # noqa: ANN202

@@ -298,10 +298,11 @@ class PatchTemplate:
       view. A box with almost no saturation (grey footage) has no colour feature.
 
     What counts as unlike the target is calibrated on the target itself, per channel: the distances
-    measured just before each confirmed view was learnt (and on the first frames after a selection)
-    give a mean and a threshold, mean + `sd` x their spread and at least `floor`. A channel whose
-    threshold passes `ceiling` (a walking person's swinging legs in a small patch, a rider in a jump)
-    varies too much to mean anything and gives no evidence. Each channel's excess over its mean is
+    measured just before each confirmed view was learnt (and on the frames of the `WARMUP_S` after a
+    selection, not on the selection's own frame) give a mean and a threshold, mean + `sd` x their
+    spread and at least `floor`. A channel whose threshold passes `ceiling` (a walking person's
+    swinging legs in a small patch, a rider in a jump) varies too much to mean anything and gives no
+    evidence. Each channel's excess over its mean is
     scaled so that its threshold sits at `sd`; a box is `unlike` the target when the mean excess of the
     channels that give evidence passes `sd`: with one channel, its own threshold; with both, one channel
     far off can outvote the other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works
