@@ -135,9 +135,10 @@ def test_verification_reinitialises_on_confident_disagreement_ignores_lookalikes
     frames, gt = clip
     loop = TrackerLoop(
         # checks every millisecond: the test's answers come faster than any interval, and a disagreement
-        # counts at most once per interval
+        # counts at most once per interval; the misses' span (tests/test_daemon_policy.py) is not asked for
         _cfg(reinit__verify_failures=2, reinit__absence_checks=2, reinit__verify_iou=0.3,
-             reinit__verify_interval_s=0.001, tracker__initial_box=list(gt[1].to_relative(320, 240))),
+             reinit__verify_interval_s=0.001, reinit__absence_span_s=0.0,
+             tracker__initial_box=list(gt[1].to_relative(320, 240))),
         ring,
         lambda r: None,
     )
