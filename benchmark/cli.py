@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cost", default="table",
                         help="pipeline/realtime: time of a tracker call and a detection on the simulated "
                              "machine: table (per-model defaults, the default), measured, or items "
-                             "tracker=25ms,detector=40ms,scale=2")
+                             "tracker=25ms,detector=40ms,scale=2; jitter=0.5,seed=3 varies each "
+                             "detection's cost by up to +-50%% (seeded: reproducible)")
     parser.add_argument("--fps", type=float, default=None,
                         help="pipeline/realtime: frame rate of the simulated source "
                              "(default: each clip's own)")

@@ -16,9 +16,10 @@ process runs), on a simulated clock instead of processes:
   reaches the policy. With `select=False` the daemon acquires the target on its own.
 
 A frame the tracker did not take shows the box last published before it (what the controller has).
-Costs are given (a per-model table, overridable, scalable) or measured (the wall time of each call,
-which makes the run depend on the machine). With given costs the result depends only on the clip, the
-config and the code: two runs give identical trajectories.
+Costs are given (a per-model table, overridable, scalable, and each detection's optionally varied by a
+seeded `jitter`, as a real detector's time varies) or measured (the wall time of each call, which
+makes the run depend on the machine). With given costs the result depends only on the clip, the
+config, the seed and the code: two runs give identical trajectories.
 
 realtime (VOT real-time semantics, a bare tracker): the same clock and costs; a tracker slower than
 the source sees only the frames it keeps up with; in between its last box stands.
@@ -68,6 +69,18 @@ class Costs:
     detector_s: float | None = None  # None: from the table by detector name
     scale: float = 1.0
     measured: bool = False
+    # Each detection takes its cost x a factor drawn uniformly from [1 - jitter, 1 + jitter], from a
+    # generator seeded with `seed` afresh for every clip: the real detector's time varies (it shares the
+    # cores with the capture and the tracker), and with it the frames its checks land on.
+    jitter: float = 0.0
+    seed: int = 0
+
+    def detection_times(self) -> Callable[[float], float] | None:
+        """A fresh source of jittered detection costs (base cost -> this detection's), or None."""
+        if self.jitter == 0.0:
+            return None
+        rng = np.random.default_rng(self.seed)
+        return lambda base: base * float(rng.uniform(1.0 - self.jitter, 1.0 + self.jitter))
 
     def tracker(self, name: str) -> float:
         """Seconds per tracker init / update call."""
@@ -92,6 +105,8 @@ class Costs:
             parts.append(f"detector={self.detector_s * 1e3:g}ms")
         if self.scale != 1.0:
             parts.append(f"scale={self.scale:g}")
+        if self.jitter:
+            parts.append(f"jitter={self.jitter:g},seed={self.seed}")
         return ",".join(parts) or "table"
 
     def resolved(self) -> dict[str, Any] | str:
@@ -100,7 +115,8 @@ class Costs:
             return "measured"
         return {"trackers": {name: self.tracker(name) for name in sorted(TRACKER_COSTS_S)},
                 "detectors": {name: self.detector(name) for name in sorted(DETECTOR_COSTS_S)},
-                "default_tracker": self.tracker(""), "default_detector": self.detector("")}
+                "default_tracker": self.tracker(""), "default_detector": self.detector(""),
+                "jitter": self.jitter, "seed": self.seed}
 
 
 _ROOT = Path(__file__).resolve().parent.parent
@@ -142,17 +158,29 @@ def _seconds(text: str, item: str) -> float:
 
 
 def parse_costs(text: str) -> Costs:
-    """'measured', 'table', or items 'tracker=25ms', 'detector=40ms', 'scale=2' (the rest from the table)."""
+    """'measured', 'table', or items 'tracker=25ms', 'detector=40ms', 'scale=2', 'jitter=0.5', 'seed=3'
+    (the rest from the table)."""
     text = text.strip()
     if text == "measured":
         return Costs(measured=True)
     values: dict[str, Any] = {}
     for item in (p.strip() for p in text.split(",") if p.strip() and p.strip() != "table"):
         key, sep, raw = item.partition("=")
-        if not sep or key not in ("tracker", "detector", "scale"):
-            raise FlycamError(f"--cost {item!r}: expected measured, table, tracker=25ms, detector=40ms "
-                              "or scale=2 (comma-separated)")
-        if key == "scale":
+        if not sep or key not in ("tracker", "detector", "scale", "jitter", "seed"):
+            raise FlycamError(f"--cost {item!r}: expected measured, table, tracker=25ms, detector=40ms, "
+                              "scale=2, jitter=0.5 or seed=3 (comma-separated)")
+        if key == "jitter":
+            try:
+                values["jitter"] = float(raw)
+            except ValueError:
+                values["jitter"] = -1.0
+            if not 0.0 <= values["jitter"] < 1.0:
+                raise FlycamError(f"--cost {item!r}: jitter must be a number in [0, 1)")
+        elif key == "seed":
+            if not raw.strip().isdigit():
+                raise FlycamError(f"--cost {item!r}: seed must be a whole number >= 0")
+            values["seed"] = int(raw)
+        elif key == "scale":
             try:
                 values["scale"] = float(raw)
             except ValueError:
@@ -213,9 +241,10 @@ class SimDetector:
     """The detector process on the simulated clock: one request at a time, answered after its cost."""
 
     def __init__(self, service: Any, frames: Sequence[np.ndarray], arrivals: Arrivals, clock: SimClock,
-                 cost_s: float | None) -> None:
+                 cost_s: float | None, jittered: Callable[[float], float] | None = None) -> None:
         self.service, self.frames, self.arrivals, self.clock = service, frames, arrivals, clock
         self.cost_s = cost_s  # None: measured
+        self.jittered = jittered  # base cost -> this detection's (Costs.detection_times), or None
         self.free_at = 0.0
         self.answers: list[tuple[float, Any]] = []  # (ready at, answer), in order
         self.runs = 0
@@ -226,6 +255,8 @@ class SimDetector:
         index = self.arrivals.newest(start)
         answer = self.service.answer(request, index, self.frames[index - 1], self.arrivals.at(index))
         cost = answer.inference_s if self.cost_s is None else self.cost_s
+        if self.jittered is not None:
+            cost = self.jittered(cost)
         self.free_at = start + cost
         self.answers.append((self.free_at, answer))
         self.runs += 1
@@ -319,7 +350,8 @@ class Pipeline(Protocol):
         calls = [0]
         service = DetectorService(make_detector(cfg.detector), cfg)
         detector = SimDetector(service, frames, arrivals, clock,
-                               None if self.costs.measured else self.costs.detector(cfg.detector.name))
+                               None if self.costs.measured else self.costs.detector(cfg.detector.name),
+                               self.costs.detection_times())
         slots = cfg.ring.slots
 
         def read_frame(k: int) -> np.ndarray | None:

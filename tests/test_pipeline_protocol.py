@@ -29,9 +29,25 @@ def test_parse_costs_reads_items_and_names_bad_ones() -> None:
     assert costs.tracker("nano") == pytest.approx(0.05) and costs.detector("yolox") == pytest.approx(0.08)
     assert parse_costs("table").tracker("nano") == Costs().tracker("nano")
     assert parse_costs("measured").measured and parse_costs("scale=2").describe() == "scale=2"
-    for bad in ("tracker=fast", "speed=2", "scale=0"):
+    for bad in ("tracker=fast", "speed=2", "scale=0", "jitter=1", "jitter=-0.1", "jitter=x", "seed=-1",
+                "seed=1.5"):
         with pytest.raises(FlycamError, match="--cost"):
             parse_costs(bad)
+    jittered = parse_costs("detector=40ms,jitter=0.5,seed=3")
+    assert (jittered.jitter, jittered.seed) == (0.5, 3)
+    assert jittered.describe() == "detector=40ms,jitter=0.5,seed=3" and parse_costs("table").jitter == 0.0
+
+
+def test_jitter_varies_each_detection_within_its_bounds_reproducibly_per_seed() -> None:
+    def times(seed: int) -> list[float]:
+        draw = parse_costs(f"jitter=0.5,seed={seed}").detection_times()
+        return [draw(0.040) for _ in range(200)]
+
+    a = times(3)
+    assert a == times(3) and a != times(4)  # a fresh generator per clip: the same seed, the same costs
+    assert all(0.020 <= t <= 0.060 for t in a)  # 40 ms x [0.5, 1.5]
+    assert min(a) < 0.025 and max(a) > 0.055 and len(set(a)) == 200  # spread over the whole range
+    assert parse_costs("table").detection_times() is None
 
 
 def test_arrivals_give_the_newest_frame_at_a_time() -> None:
@@ -85,6 +101,15 @@ def test_the_pipeline_replays_identically_for_a_given_cost_table(pedestrian, mod
     assert first == second
     assert any(e.startswith("verify:") for e in first[2])  # the detector really took part
     assert first[1][0] == "tracking" and first[2][0] == "init:select"
+
+    def checked(costs: str) -> list[int]:  # the frames whose detector answer the loop saw
+        traj = Pipeline(config=cfg, costs=parse_costs(costs)).run(
+            lambda: trackers.create("nano"), frames, gt, fps=fps, tracker_name="nano")
+        return [i for i, e in enumerate(traj.events) if e.startswith("verify:")]
+
+    jittered = checked("tracker=8ms,detector=40ms,jitter=0.9,seed=1")
+    assert jittered == checked("tracker=8ms,detector=40ms,jitter=0.9,seed=1")  # seeded: identical
+    assert jittered != checked("tracker=8ms,detector=40ms")  # answers come at other times
 
 
 def test_daemon_config_overrides_are_checked_like_the_daemon_s_own() -> None:
