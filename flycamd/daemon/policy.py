@@ -302,12 +302,11 @@ class PatchTemplate:
     selection, not on the selection's own frame) give a mean and a threshold, mean + `sd` x their
     spread and at least `floor`. A channel whose threshold passes `ceiling` (a walking person's
     swinging legs in a small patch, a rider in a jump) varies too much to mean anything and gives no
-    evidence. Each channel's excess over its mean is
-    scaled so that its threshold sits at `sd`; a box is `unlike` the target when the mean excess of the
-    channels that give evidence passes `sd`: with one channel, its own threshold; with both, one channel
-    far off can outvote the other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works
-    where the colour histogram cannot (grey footage) and in between detections, which is what lets
-    misses mean absence quickly.
+    evidence. Each channel's excess over its mean is scaled so that its threshold sits at `sd`; a box
+    is `unlike` the target when the mean excess of the channels that give evidence passes `sd`: with
+    one channel, its own threshold; with both, one channel far off can outvote the other only by a
+    wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works where the colour histogram cannot
+    (grey footage) and in between detections, which is what lets misses mean absence quickly.
     """
 
     SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
