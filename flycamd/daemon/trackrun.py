@@ -227,7 +227,7 @@ class TrackRun:
         self.acquisition.reset(self.clock())
         self.pending = None
         self.hidden, self._like_run = OrderedDict(), 0
-        self._exited = self._edge_ts is not None and self.clock() - self._edge_ts <= MOTION_WINDOW_S
+        self._exited = self._leaving()
         self._set_state(TrackState.LOST, "verify:absent")
 
     def _hidden_update(self, index: int, frame: np.ndarray, result: TrackResult) -> TrackResult:
@@ -409,8 +409,7 @@ class TrackRun:
                                           answer.track_distance, answer.target_distance,
                                           track_unlike, self.clock() if self.patches else None,
                                           self.patches is not None and self.patches.colour_varies(),
-                                          self._edge_ts is not None
-                                          and self.clock() - self._edge_ts <= MOTION_WINDOW_S)
+                                          self._leaving())
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
             # The detector confirms this view of the target; a box the template finds unlike is never
@@ -517,6 +516,11 @@ class TrackRun:
             self.history.popitem(last=False)
         self._maybe_request()
         return box
+
+    def _leaving(self) -> bool:
+        """A published box touched the frame's edge within the last `MOTION_WINDOW_S`: the target is
+        leaving (or has left) the frame."""
+        return self._edge_ts is not None and self.clock() - self._edge_ts <= MOTION_WINDOW_S
 
     def velocity(self) -> tuple[float, float]:
         """The target's velocity (px/s): its published box's net motion over the last `MOTION_WINDOW_S`
