@@ -206,6 +206,9 @@ class AppearanceModel:
 
 
 EDGE_MARGIN_PX = 4  # a box this close to the frame's edge may be cut by it
+MAX_ASPECTS = 9  # boxes whose median aspect is the target's shape
+EXCLUDE_IOU = 0.3  # a detection overlapping the refused box this much is the one refused
+MAX_ASPECT_CHANGE = 1.8  # a detection of another shape than the target (a whole person for a face) is not it
 
 
 def at_frame_edge(box: Box, width: int, height: int) -> bool:
@@ -213,9 +216,6 @@ def at_frame_edge(box: Box, width: int, height: int) -> bool:
     x1, y1, x2, y2 = box.corners()
     m = EDGE_MARGIN_PX
     return x1 <= m or y1 <= m or x2 >= width - m or y2 >= height - m
-MAX_ASPECTS = 9  # boxes whose median aspect is the target's shape
-EXCLUDE_IOU = 0.3  # a detection overlapping the refused box this much is the one refused
-MAX_ASPECT_CHANGE = 1.8  # a detection of another shape than the target (a whole person for a face) is not it
 
 
 def similar_shape(box: Box, ref: Box, max_change: float = MAX_ASPECT_CHANGE) -> bool:

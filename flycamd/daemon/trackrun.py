@@ -146,7 +146,7 @@ class TrackRun:
         self._edge_ts: float | None = None  # when a published box last touched the frame's edge
         self._frame_size = (0, 0)
         self.motion: deque[tuple[float, float, float]] = deque()  # (time, centre x, y) of published boxes
-        self.confirmed: tuple[float, Box] | None = None  # when and where the target was last placed
+        self.confirmed_ts: float | None = None  # when the target was last placed (init, agreeing check)
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -178,7 +178,6 @@ class TrackRun:
             self._distance = self.patches.distance(frame, result.box)
             if self._template_frame is not frame:  # on the frame it was taken from the distance is 0
                 self.patches.observe(self._distance, self.clock())
-            self._template_frame = None
             self._unlike = self.patches.unlike(self._distance)
             if self._unlike:  # ask the detector now rather than at the interval
                 self.verification.schedule(self.clock(), soon=True)
@@ -312,7 +311,7 @@ class TrackRun:
             return None
         self.tracker = self.make_tracker()
         self.tracker.init(frame, clipped)
-        self._now_tracking(reason, clipped)
+        self._now_tracking(reason)
         self._template_on_init(reason, frame, clipped)
         return TrackResult(clipped, True, None)
 
@@ -324,7 +323,7 @@ class TrackRun:
             self.patches.start(frame, box, self.clock())
             self._template_frame = frame
 
-    def _now_tracking(self, reason: str, box: Box | None) -> None:
+    def _now_tracking(self, reason: str) -> None:
         metrics.REINITS.labels(reason=reason).inc()
         if reason in ("select", "initial_box", "start"):
             self.trusted = True
@@ -332,7 +331,7 @@ class TrackRun:
             self.trusted = False
         self.ever_tracked = True
         self.hidden, self._like_run, self._refused = None, 0, None
-        self.confirmed = (self.clock(), box) if box is not None else None
+        self.confirmed_ts = self.clock()
         if reason in ("select", "initial_box", "start"):
             self.motion.clear()
             self._edge_ts = None
@@ -416,7 +415,7 @@ class TrackRun:
             # learnt (a detection overlapping a track on background must not teach the background).
             self.patches.learn(checked, tracked, track_d)
         if verdict.event == "verify:agree":
-            self.confirmed = (answer.capture_ts, tracked)
+            self.confirmed_ts = answer.capture_ts
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
@@ -463,7 +462,7 @@ class TrackRun:
                 self.tracker, result = got
                 logger.info("frame %d: re-initialised (%s) on frame %d at %s, caught up %d frames in "
                             "%.0f ms to %s", index, reason, k, box, lag, catchup_s * 1e3, result.box)
-                self._now_tracking(reason, result.box)
+                self._now_tracking(reason)
                 self._template_on_init(reason, frame, result.box)
                 return self._checked(result, frame.shape[1], frame.shape[0])
         logger.info("frame %d: re-initialised (%s) on the newest frame with the box of frame %d: %s",
@@ -534,9 +533,9 @@ class TrackRun:
 
     def reach(self, now: float) -> float:
         """How far (px) the target may have gone since it was last placed, at its speed."""
-        if self.confirmed is None:
+        if self.confirmed_ts is None:
             return 0.0
-        return float(np.hypot(*self.velocity())) * max(0.0, now - self.confirmed[0])
+        return float(np.hypot(*self.velocity())) * max(0.0, now - self.confirmed_ts)
 
     def _set_state(self, state: TrackState, event: str = "") -> None:
         if event:
