@@ -167,6 +167,24 @@ def test_pick_target_verify_takes_the_best_continuation_and_acquire_needs_the_lo
     assert pick_target([other, near], lost, frame, (0,), model) is near
 
 
+def test_a_check_takes_a_detection_of_the_targets_shape_or_the_tracks() -> None:
+    frame = np.zeros((200, 400, 3), np.uint8)
+    frame[:, :, 2] = 255
+    model = AppearanceModel(max_distance=0.45)
+    for _ in range(3):
+        model.learn(frame, Box(100, 50, 20, 40))  # the target learnt upright: aspect 0.5
+    drifted = Box(100, 60, 40, 20)  # the track slid onto a wave: aspect 2
+    rider = Detection(Box(125, 50, 20, 40), 0, 0.9)  # aspects 0.5 / 2: a factor 4 from the track's
+    assert not similar_shape(rider.box, drifted)
+    check = DetectionRequest(1, VERIFY, drifted, learn=False)
+    assert pick_target([rider], check, frame, (0,), model) is rider  # the target's own shape
+    assert pick_target([rider], check, frame, (0,), AppearanceModel(0.45)) is None  # nothing learnt
+    fallen = Detection(Box(98, 62, 42, 20), 0, 0.9)  # the rider in the water, tracked as he fell
+    assert pick_target([fallen], check, frame, (0,), model) is fallen  # the track's shape
+    odd = Detection(Box(110, 40, 12, 60), 0, 0.9)  # aspect 0.2: neither's
+    assert pick_target([odd], check, frame, (0,), model) is None
+
+
 def test_acquisition_skips_the_detection_the_tracker_refused() -> None:
     frame = _patch((0, 0, 255))
     track = Box(20, 20, 30, 60)

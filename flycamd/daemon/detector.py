@@ -256,8 +256,11 @@ def pick_target(
     if request.purpose == VERIFY:
         if request.box is None:
             return None
-        gated = [d for d in candidates
-                 if within_gate(d, request.box, frame_size=size) and similar_shape(d.box, request.box)]
+        # The shape of the track or the target's learnt shape: the tracked box may have drifted out of
+        # shape (onto a wave), and the target may change its own (a rider falling).
+        shapes = [request.box] + ([appearance.shape] if appearance.shape is not None else [])
+        gated = [d for d in candidates if within_gate(d, request.box, frame_size=size)
+                 and any(similar_shape(d.box, shape) for shape in shapes)]
         if not gated:
             return None
         best = max(gated, key=lambda d: (match_score(d, request.box), d.confidence))
