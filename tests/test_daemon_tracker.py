@@ -257,3 +257,41 @@ def test_the_tracker_updates_on_its_own_copy_even_when_the_capture_laps_the_slot
     record = loop.step(0.5)
     assert record.frame_index == 11
     assert record.box == _plain(frames, gt[4], 4, 11)  # tracked on frame 11, not on the black overwrite
+
+
+def test_the_warm_up_runs_one_tracker_on_a_frame_of_the_sources_size_and_leaves_the_run_as_it_was(
+        models_dir) -> None:
+    from flycamd.daemon.trackrun import TrackRun
+
+    calls = []
+
+    class Spy:  # real NanoTrack, recording what it is given
+        def __init__(self) -> None:
+            self.inner = trackers.create("nano")
+            calls.append("create")
+
+        def init(self, frame, box) -> None:  # noqa: ANN001
+            calls.append(("init", frame.shape, box))
+            self.inner.init(frame, box)
+
+        def update(self, frame):  # noqa: ANN001, ANN201
+            calls.append(("update", frame.shape))
+            return self.inner.update(frame)
+
+    posted = []
+
+    class Link:
+        def post(self, request) -> None:  # noqa: ANN001
+            posted.append(request)
+
+        def take(self) -> None:
+            return None
+
+    cfg = replace_path(DaemonConfig(), "tracker.name", "nano")
+    run = TrackRun(cfg, lambda k: None, Link(), clock=lambda: 0.0, make_tracker=Spy)
+    assert run.warm_up(1280, 720) >= 0.0
+    assert calls == ["create", ("init", (720, 1280, 3), Box(608, 296, 64, 128)), ("update", (720, 1280, 3))]
+    assert run.tracker is None and run.state == TrackState.SEARCHING and posted == []
+    calls.clear()
+    run.warm_up(320, 240)  # a small frame: the box at most a quarter of its height
+    assert calls[1] == ("init", (240, 320, 3), Box(128, 90, 64, 60))

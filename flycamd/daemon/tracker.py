@@ -235,8 +235,10 @@ def tracker_main(
             metrics.RECORDS_DROPPED.labels(consumer="supervisor").inc()
 
     loop = TrackerLoop(cfg, ring, emit, selections)
+    warm_s = loop.run.warm_up(ring_spec.width, ring_spec.height)  # before the source plays
     ring.meta[TRACKER_READY] = 1
-    logger.info("tracker %s ready (%s)", cfg.tracker.name, "lossless" if loop.lossless else "newest frame")
+    logger.info("tracker %s ready (%s; warmed up in %.0f ms)", cfg.tracker.name,
+                "lossless" if loop.lossless else "newest frame", warm_s * 1e3)
     try:
         while not ctx.should_stop():
             ctx.beat()

@@ -159,6 +159,19 @@ class TrackRun:
         self._event = ""
         self.on_state: Callable[[TrackState], None] | None = None
 
+    def warm_up(self, width: int, height: int) -> float:
+        """Create, initialise and update one tracker on a synthetic frame of the source's size, and drop
+        it: a process's first tracker loads its model (NanoTrack: ~80 ms, 2-3 frames at 30 fps), which
+        the first selection would otherwise pay in dropped frames. The run's state is untouched.
+        Returns the seconds taken."""
+        start = time.perf_counter()
+        frame = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+        w, h = max(8.0, min(64.0, width / 4)), max(8.0, min(128.0, height / 4))
+        tracker = self.make_tracker()
+        tracker.init(frame, Box((width - w) / 2, (height - h) / 2, w, h))
+        tracker.update(frame)
+        return time.perf_counter() - start
+
     # --- one frame -----------------------------------------------------------------------------
     def select(self, selection: tuple) -> None:
         """Queue a ground-station message: ('select', (rx, ry, rw, rh)[, frame_index]) or ('stop',);
