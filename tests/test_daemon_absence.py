@@ -71,6 +71,23 @@ def test_both_channels_must_agree_unless_one_is_far_off() -> None:
     assert t.unlike((0.31, 0.31)) is True and t.unlike((None, None)) is None
 
 
+def test_a_channel_past_the_ceiling_is_no_evidence_of_unlike_but_is_heard_on_someone_far_off() -> None:
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.0, ceiling=0.6)
+    t.start(frame, TARGET, 0.0)
+    for d in ((0.32, 0.225), (0.48, 0.275), (0.32, 0.275), (0.48, 0.225)):
+        t.observe(d, 0.1)
+    # grey: mean 0.4, sd 0.08, threshold 0.64 > ceiling; colour: mean 0.25, sd 0.025, threshold 0.325
+    assert t.unlike((0.9, None)) is None  # grey alone says nothing
+    back = (0.5, 0.45)  # the target out from under the trees: excesses grey 1.25, colour 8
+    assert t.unlike(back) is True  # colour alone: 8 > 3
+    assert t.unlike(back, margin=2.0) is False  # someone else? mean (1.25 + 8) / 2 < 6: no
+    companion = (1.0, 0.6)  # excesses 7.5 and 14: mean 10.75 > 6
+    assert t.unlike(companion, margin=2.0) is True
+    assert t.unlike((0.5, 0.5), margin=2.0) is False  # excesses 1.25 and 10: mean 5.625 < 6
+    assert t.unlike((0.6, 0.5), margin=2.0) is True  # 2.5 and 10: mean 6.25 > 6
+
+
 def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
     frame = _with_target(_background(), TARGET)
     t = PatchTemplate(sd=3.0, floor=0.3)

@@ -302,10 +302,10 @@ class PatchTemplate:
     selection, not on the selection's own frame) give a mean and a threshold, mean + `sd` x their
     spread and at least `floor`. A channel whose threshold passes `ceiling` (a walking person's
     swinging legs in a small patch, a rider in a jump) varies too much to mean anything and gives no
-    evidence. Each channel's excess over its mean is scaled so that its threshold sits at `sd`; a box
-    is `unlike` the target when the mean excess of the channels that give evidence passes `sd`: with
-    one channel, its own threshold; with both, one channel far off can outvote the other only by a
-    wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works where the colour histogram cannot
+    evidence, except to the test for someone far off (`unlike` with a margin). Each channel's excess
+    over its mean is scaled so that its threshold sits at `sd`; a box is `unlike` the target when the
+    mean excess of the channels that give evidence passes `sd`: with one channel, its own threshold;
+    with both, one channel far off can outvote the other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works where the colour histogram cannot
     (grey footage) and in between detections, which is what lets misses mean absence quickly.
     """
 
@@ -404,9 +404,9 @@ class PatchTemplate:
         cal = self.grey.calibration()
         return None if cal is None else cal[1]
 
-    def _excess(self, channel: _Channel, distance: float | None) -> float | None:
+    def _excess(self, channel: _Channel, distance: float | None, capped: bool = True) -> float | None:
         cal = channel.calibration()
-        if cal is None or distance is None or cal[1] > self.ceiling:
+        if cal is None or distance is None or (capped and cal[1] > self.ceiling):
             return None
         mean, thr = cal
         return self.sd * (distance - mean) / max(thr - mean, 1e-6)
@@ -420,12 +420,17 @@ class PatchTemplate:
                margin: float = 1.0) -> bool | None:
         """True / False: the box is unlike / like the target; None: no evidence either way.
 
-        `margin` > 1 asks for a box far off: `margin` times the usual excess."""
+        `margin` > 1 asks for a box far off (someone else, not the target): `margin` times the usual
+        excess, and a channel that varies past `ceiling` counts too. Such a channel cannot say that a
+        box is unlike the target (the target itself strays that far), but it can say that a box is
+        like it: a person coming out from under trees whose colour moved off its calibration while the
+        grey patch is the target's own is the target, not a companion."""
         if distance is None:
             return None
         grey, colour = distance if isinstance(distance, tuple) else (distance, None)
-        excess = [e for e in (self._excess(self.grey, grey), self._excess(self.colour, colour))
-                  if e is not None]
+        capped = margin <= 1.0
+        excess = [e for e in (self._excess(self.grey, grey, capped),
+                              self._excess(self.colour, colour, capped)) if e is not None]
         if not excess:
             return None
         return sum(excess) / len(excess) > self.sd * margin
