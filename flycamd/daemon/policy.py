@@ -305,8 +305,9 @@ class PatchTemplate:
     evidence, except to the test for someone far off (`unlike` with a margin). Each channel's excess
     over its mean is scaled so that its threshold sits at `sd`; a box is `unlike` the target when the
     mean excess of the channels that give evidence passes `sd`: with one channel, its own threshold;
-    with both, one channel far off can outvote the other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works where the colour histogram cannot
-    (grey footage) and in between detections, which is what lets misses mean absence quickly.
+    with both, one channel far off can outvote the other only by a wide margin. Cheap (0.17 ms for a
+    34x85 box on 720p): it works where the colour histogram cannot (grey footage) and in between
+    detections, which is what lets misses mean absence quickly.
     """
 
     SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
