@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_daemon_policy import _reinit  # the reinit settings with changes
 
 from flycamd.config import replace_path
 from flycamd.core import Box, TrackState
@@ -116,13 +117,6 @@ def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
     for d in ((0.2, 0.2), (0.6, 0.7), (0.4, 0.3), (0.8, 0.9), (0.3, 0.2)):
         varied._add_normal(d)
     assert varied.colour_varies()  # colour mean 0.46 + 3 x 0.28 > ceiling 0.6
-
-
-def _reinit(**changes):  # noqa: ANN003, ANN202
-    cfg = DaemonConfig()
-    for key, value in changes.items():
-        cfg = replace_path(cfg, f"reinit.{key}", value)
-    return cfg.reinit
 
 
 def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_checks_never_disagree() -> None:
