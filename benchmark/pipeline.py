@@ -157,6 +157,17 @@ def _seconds(text: str, item: str) -> float:
     return value
 
 
+def _number(raw: str, item: str, ok: Callable[[float], bool], rule: str) -> float:
+    """`raw` as a number that satisfies `ok`, else FlycamError naming the --cost item and the `rule`."""
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not ok(value):
+        raise FlycamError(f"--cost {item!r}: {rule}")
+    return value
+
+
 def parse_costs(text: str) -> Costs:
     """'measured', 'table', or items 'tracker=25ms', 'detector=40ms', 'scale=2', 'jitter=0.5', 'seed=3'
     (the rest from the table)."""
@@ -170,23 +181,14 @@ def parse_costs(text: str) -> Costs:
             raise FlycamError(f"--cost {item!r}: expected measured, table, tracker=25ms, detector=40ms, "
                               "scale=2, jitter=0.5 or seed=3 (comma-separated)")
         if key == "jitter":
-            try:
-                values["jitter"] = float(raw)
-            except ValueError:
-                values["jitter"] = -1.0
-            if not 0.0 <= values["jitter"] < 1.0:
-                raise FlycamError(f"--cost {item!r}: jitter must be a number in [0, 1)")
+            values["jitter"] = _number(raw, item, lambda v: 0.0 <= v < 1.0,
+                                       "jitter must be a number in [0, 1)")
         elif key == "seed":
             if not raw.strip().isdigit():
                 raise FlycamError(f"--cost {item!r}: seed must be a whole number >= 0")
             values["seed"] = int(raw)
         elif key == "scale":
-            try:
-                values["scale"] = float(raw)
-            except ValueError:
-                values["scale"] = -1.0
-            if not values["scale"] > 0:
-                raise FlycamError(f"--cost {item!r}: scale must be a number > 0")
+            values["scale"] = _number(raw, item, lambda v: v > 0, "scale must be a number > 0")
         else:
             values[f"{key}_s"] = _seconds(raw, item)
     return Costs(**values)

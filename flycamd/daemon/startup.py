@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flycamd.core import Box
 from flycamd.daemon.settings import DaemonConfig
 from flycamd.errors import FlycamError
 from flycamd.sources import SourceLost, check_preload, is_live_spec, open_source
@@ -32,11 +31,9 @@ def preflight(cfg: DaemonConfig) -> None:
     """Fail fast, with one line, on an unknown tracker, a missing/corrupt model or a bad detector."""
     from flycamd import trackers
 
-    frame = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
     tracker = trackers.create(cfg.tracker.name)
     try:
-        tracker.init(frame, Box(140, 90, 40, 60))
-        tracker.update(frame)
+        trackers.exercise(tracker)
     except FlycamError:
         raise
     except Exception as exc:
@@ -50,7 +47,7 @@ def preflight(cfg: DaemonConfig) -> None:
 
     try:
         detector = make_detector(cfg.detector)
-        detector.detect(frame)
+        detector.detect(np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8))
     except FlycamError:
         raise
     except Exception as exc:

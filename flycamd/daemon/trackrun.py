@@ -165,11 +165,7 @@ class TrackRun:
         the first selection would otherwise pay in dropped frames. The run's state is untouched.
         Returns the seconds taken."""
         start = time.perf_counter()
-        frame = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
-        w, h = max(8.0, min(64.0, width / 4)), max(8.0, min(128.0, height / 4))
-        tracker = self.make_tracker()
-        tracker.init(frame, Box((width - w) / 2, (height - h) / 2, w, h))
-        tracker.update(frame)
+        trackers.exercise(self.make_tracker(), width, height)
         return time.perf_counter() - start
 
     # --- one frame -----------------------------------------------------------------------------

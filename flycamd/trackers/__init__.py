@@ -156,6 +156,16 @@ def create(name: str, **params: Any) -> Tracker:
     return spec.factory(**{**spec.defaults, **params})
 
 
+def exercise(tracker: Tracker, width: int = 320, height: int = 240) -> None:
+    """Initialise `tracker` and update it once on a synthetic noise frame of `width` x `height`, on a
+    central box: loads its model and runs its code (a missing or corrupt model raises here, not on the
+    first real frame)."""
+    frame = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    w, h = max(8.0, min(64.0, width / 4)), max(8.0, min(128.0, height / 4))
+    tracker.init(frame, Box((width - w) / 2, (height - h) / 2, w, h))
+    tracker.update(frame)
+
+
 def usable(name: str) -> bool:
     """True iff the tracker's model files (if any) are present."""
     return not get_spec(name).missing_models()
