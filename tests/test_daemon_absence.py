@@ -298,3 +298,41 @@ def test_someone_elsewhere_is_held_off_for_a_while_only_after_the_target_left_th
     s = step(absent_at + 1)
     assert (s.state == TrackState.TRACKING) is taken
     assert (s.event == "init:lost") is taken
+
+
+def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_on_it(models_dir) -> None:
+    frames = {k: _with_target(_background(), TARGET) for k in range(1, 12)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
+    run.start(1, frames[1], TARGET)  # a person's selection: the detector's framing is learnt at a check
+    run.finish(1, None)
+    assert run.verification.framing is None
+    asked_on = {}  # request id -> the frame it was posted on
+
+    def advance(k: int):  # noqa: ANN202
+        before = len(link.posted)
+        s = step(k)
+        for request in link.posted[before:]:
+            asked_on[request.request_id] = k
+        return s
+
+    def check(k: int, found: Box):  # noqa: ANN202 - the last request answered with `found`, then frame k
+        request = link.posted[-1]
+        assert request.purpose == VERIFY
+        link.answer = DetectionAnswer(request.request_id, VERIFY, asked_on[request.request_id], now[0], 1,
+                                      found, 0.9, 0.03)
+        return advance(k), run.history[asked_on[request.request_id]][0]
+
+    for k in range(2, 5):
+        advance(k)
+    s, tracked = check(5, TARGET)
+    assert s.event == "verify:agree"
+    assert run.verification.framing == pytest.approx(tracked.area / TARGET.area)
+    answered, k = link.posted[-1].request_id, 6
+    while link.posted[-1].request_id == answered:  # the next check, 0.1 s later
+        advance(k)
+        k += 1
+    tracker = run.tracker
+    tight = Box(TARGET.x + 6, TARGET.y + 6, 12, 36)  # inside, a third of the box: 2.7x smaller than at first
+    s, _ = check(k, tight)
+    assert s.event == "verify:swollen" and run.tracker is not tracker
+    assert s.result.box.iou(tight) > 0.5 and run.verification.framing == 1.0

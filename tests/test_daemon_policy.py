@@ -97,6 +97,32 @@ def test_an_unsure_tracker_off_its_target_is_reinitialised_at_the_first_check() 
     assert v.judge(found, 0.3, track, 0.8, 0.6, 0.3).event == "verify:lookalike"  # an unsure detection
 
 
+def test_a_box_swollen_around_its_detection_is_reinitialised_on_it() -> None:
+    v = Verification(_reinit(swollen_ratio=2.0, disagree_conf=0.5, verify_iou=0.1))
+    track = Box(100, 100, 40, 100)  # area 4000
+    inside = Box(110, 110, 20, 80)  # area 1600, wholly inside: ratio 2.5
+    v.new_track(on_detection=False)  # a person's selection: how the detector frames it is not known yet
+    assert v.judge(inside, 0.9, track, 0.9).event == "verify:agree" and v.framing == 2.5
+    assert v.judge(inside, 0.9, track, 0.9).event == "verify:agree"  # 2.5 < 2 x 2.5: framed as at first
+    v.new_track(on_detection=True)  # on a detection's box: ratio 1
+    assert v.framing == 1.0
+    assert v.judge(inside, 0.3, track, 0.9).event == "verify:agree"  # too unsure a detection to act on
+    half_out = Box(130, 110, 20, 80)  # 10 x 80 = 800 of its 1600 inside: not inside
+    assert v.judge(half_out, 0.9, track, 0.9).event == "verify:agree"
+    assert v.judge(Box(105, 105, 30, 90), 0.9, track, 0.9).event == "verify:agree"  # ratio 1.48 < 2
+    assert v.framing == 1.0  # the least of 1 (the detection's box) and the ratios since: 2.5, 2.5, 1.48
+    verdict = v.judge(inside, 0.9, track, 0.9)
+    assert (verdict.action, verdict.event) == (REINIT, "verify:swollen")
+    v.new_track(on_detection=True)
+    assert v.judge(Box(90, 90, 60, 120), 0.9, track, 0.9).event == "verify:agree"  # ratio 4000 / 7200
+    assert v.framing == pytest.approx(4000 / 7200)
+    # the threshold never falls below twice the detection's area: ratio 1.48 is no swelling
+    assert v.judge(Box(105, 105, 30, 90), 0.9, track, 0.9).event == "verify:agree"
+    off = Verification(_reinit(swollen_ratio=0.0))
+    off.new_track(on_detection=True)
+    assert off.judge(inside, 0.9, track, 0.9).event == "verify:agree"
+
+
 def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector_has_seen() -> None:
     v = Verification(_reinit(confident_score=0.5, absence_checks=2))
     track = Box(100, 100, 20, 50)

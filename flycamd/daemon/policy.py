@@ -4,8 +4,9 @@
 - `LossPolicy`: when do failed updates turn into a lost target (the tracker keeps updating meanwhile)?
 - `Acquisition`: when to ask the detector for the target, and on which part of the frame.
 - `Verification`: when to ask the detector to check a track, and what its answer means: a detector
-  miss never ends a confident track; only a confident detection that disagrees re-initialises; a
-  sustained, detector-confirmed absence (several misses while the tracker is not confident) loses it.
+  miss never ends a confident track; only a confident detection that disagrees re-initialises (or one
+  inside a box that has swollen around it); a sustained, detector-confirmed absence (several misses
+  while the tracker is not confident) loses it.
 - `PatchTemplate`: does the tracked box still look like the target (grey-level views, self-calibrated)?
 - `CatchUp`: initialise on the (old) frame a detection answers for and fast-forward to the newest.
 
@@ -27,6 +28,7 @@ from flycamd.daemon.settings import ReinitSettings
 logger = logging.getLogger(__name__)
 
 KEEP, REINIT, LOSE = "keep", "reinit", "lose"
+INSIDE = 0.8  # a detection with this fraction of its area inside the track's box lies inside it
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,20 @@ class Verification:
         self.first_miss_ts: float | None = None
         self.seen = False  # the detector has confirmed this target at least once: its misses mean something
         self.counted_ts = 0.0  # when a disagreement last counted: at most one per interval
+        # The least area ratio track / detection over this track's agreeing checks: how the detector
+        # frames this target against the tracker's box (None: no check yet on a person's selection).
+        self.framing: float | None = None
+
+    def new_track(self, on_detection: bool) -> None:
+        """A track starts: on a detection's box (the detector's framing, ratio 1) or on a person's."""
+        self.framing = 1.0 if on_detection else None
+
+    def _swollen(self, target: Box, target_conf: float, tracked: Box) -> bool:
+        """`target` lies inside `tracked`, whose area is `swollen_ratio` times the least ratio seen."""
+        if self.s.swollen_ratio <= 0 or self.framing is None or target_conf < self.s.disagree_conf:
+            return False
+        inside = target.intersection(tracked) >= INSIDE * target.area
+        return inside and tracked.area >= self.s.swollen_ratio * max(1.0, self.framing) * target.area
 
     def new_target(self) -> None:
         """A new target was selected: what the detector saw of the old one no longer counts."""
@@ -196,9 +212,17 @@ class Verification:
             return Verdict(LOSE, "verify:absent")
         self.misses = 0
         iou = target.iou(tracked)
+        if self._swollen(target, target_conf, tracked):
+            # The detection is the target, inside a box that has grown around it since the track began
+            # (NanoTrack's box swells on a thin person against clutter): start again on the detection.
+            self.disagreements = 0
+            self.seen = True
+            return Verdict(REINIT, "verify:swollen")
         if iou >= self.s.verify_iou:
             self.disagreements = 0
             self.seen = True
+            ratio = tracked.area / target.area
+            self.framing = ratio if self.framing is None else min(self.framing, ratio)
             return Verdict(KEEP, "verify:agree")
         # A detection that does not even touch the track (and none that does: the answer is the best
         # continuation) is a look-alike unless the tracker is unsure and the detection looks more like

@@ -150,6 +150,15 @@ class ReinitSettings:
     verify_iou: float = opt(
         0.1, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
     )
+    swollen_ratio: float = opt(
+        2.0,
+        "a confident detection lying inside the track's box, whose area is at least this many times the "
+        "detection's (and than the least ratio on this track's checks, for a selection framed wider than "
+        "the detector frames the person), re-initialises on the detection at once: the tracker's box has "
+        "swollen around its target (0: never)",
+        min=0.0,
+        max=100.0,
+    )
     verify_failures: int = opt(
         2,
         "consecutive disagreeing checks before re-initialising (or, with no "

@@ -55,6 +55,7 @@ RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the 
 FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # after the target left at the frame's edge, only the unseen tracker's place can
 # bring it back for this long
+DETECTION_REASONS = ("start", "lost", "verify")  # inits on a detector's box (the others: a person's, the track's)
 MOTION_WINDOW_S = 1.0  # the target's speed is its published box's net motion over this long
 
 
@@ -346,6 +347,7 @@ class TrackRun:
             self._edge_ts = None
         self.loss.reset()
         self.verification.reset(self.clock())
+        self.verification.new_track(on_detection=reason in DETECTION_REASONS)
         self.pending = None
         self._set_state(TrackState.TRACKING, f"init:{reason}")
 
