@@ -66,7 +66,7 @@ reinit:
   min_box_px: 4.0
   # a tracker score at or above this means the tracker is confident in its box: detector misses never end such a track (1: the score never vouches for the box; NanoTrack's stays above 0.9 on background) (>= 0.0; <= 1.0)
   confident_score: 1.0
-  # a tracker score below this means the tracker is unsure of its box: a check whose detection passes the target's colour check where the track fails it then re-initialises at once (NanoTrack's score stays above 0.9 on background but drops when a fast target slips out; 0: never) (>= 0.0; <= 1.0)
+  # a tracker score below this means the tracker is unsure of its box: a check whose detection passes the target's colour check where the track fails it then re-initialises at once (NanoTrack's score stays above 0.9 on background but drops when a fast target slips out; 0: never unsure). With reinit.patch_check the same check also re-initialises at once, whatever the score, when the template finds the track unlike the target and the detection like it (>= 0.0; <= 1.0)
   unsure_score: 0.9
   # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost (>= 1; <= 1000)
   absence_checks: 2

@@ -336,3 +336,31 @@ def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_
     s, _ = check(k, tight)
     assert s.event == "verify:swollen" and run.tracker is not tracker
     assert s.result.box.iou(tight) > 0.5 and run.verification.framing == 1.0
+
+
+def test_a_check_finding_the_track_unlike_and_the_detection_like_the_target_moves_the_track(
+        models_dir) -> None:
+    background = _background()
+    moved = Box(20, TARGET.y, TARGET.w, TARGET.h)  # 130 px to the left from frame 21 on
+    frames = {k: _with_target(background, TARGET if k <= 20 else moved) for k in range(1, 40)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=10.0)  # no regular check: only early ones
+    run.verification.s = replace_path(run.cfg, "reinit.unsure_score", 0.0).reinit  # the score has no say
+    run.start(1, frames[1], TARGET)
+    run.finish(1, None)
+    for k in range(2, 21):  # the template calibrates on the target for 0.5 s
+        assert step(k).state == TrackState.TRACKING
+    for k in range(21, 40):  # the tracker stays on the background where the target was
+        posted = len(link.posted)
+        s = step(k)
+        if len(link.posted) > posted:
+            break
+    else:
+        raise AssertionError("the template never asked for a check of the track on the background")
+    request = link.posted[-1]
+    assert request.purpose == VERIFY and run.patches.unlike(run.history[k][2]) is True
+    tracker = run.tracker
+    link.answer = DetectionAnswer(request.request_id, VERIFY, k, now[0], 1, moved, 0.9, 0.03,
+                                  track_distance=0.6, target_distance=0.1)
+    s = step(k + 1)
+    assert s.event == "verify:moved" and run.tracker is not tracker
+    assert s.result.box.iou(moved) > 0.5

@@ -97,6 +97,27 @@ def test_an_unsure_tracker_off_its_target_is_reinitialised_at_the_first_check() 
     assert v.judge(found, 0.3, track, 0.8, 0.6, 0.3).event == "verify:lookalike"  # an unsure detection
 
 
+def test_a_sure_tracker_off_its_target_is_reinitialised_when_the_template_tells_them_apart() -> None:
+    v = Verification(_reinit(verify_failures=2, disagree_conf=0.5, unsure_score=0.9,
+                             appearance_max_distance=0.45, verify_interval_s=0.6))
+    track, found = Box(100, 100, 20, 50), Box(150, 100, 20, 50)  # apart: the track slid onto a wave
+
+    def judge(track_unlike, target_unlike, score=0.99, now=1.0):  # noqa: ANN001, ANN202
+        v.disagreements = 0
+        return v.judge(found, 0.9, track, score, 0.6, 0.3, track_unlike, now, target_unlike=target_unlike)
+
+    # NanoTrack's score stays high on the wave; the template finds the track unlike and the detection like
+    assert (judge(True, False).action, judge(True, False).event) == (REINIT, "verify:moved")
+    # Without either half of the template's evidence, a sure tracker's disagreement is only counted
+    assert judge(True, None).event == "verify:disagree" and v.disagreements == 1
+    assert judge(True, True).action == KEEP
+    assert judge(None, False).action == KEEP
+    assert judge(False, False).action == KEEP
+    # the colour checks still have to agree: the detection passes (0.3), the track fails (0.6)
+    v.disagreements = 0
+    assert v.judge(found, 0.9, track, 0.99, 0.4, 0.3, True, 1.0, target_unlike=False).action == KEEP
+
+
 def test_a_box_swollen_around_its_detection_is_reinitialised_on_it() -> None:
     v = Verification(_reinit(swollen_ratio=2.0, disagree_conf=0.5, verify_iou=0.1))
     track = Box(100, 100, 40, 100)  # area 4000

@@ -177,7 +177,8 @@ class Verification:
     def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
               score: float | None, track_distance: float = -1.0, target_distance: float = -1.0,
               track_unlike: bool | None = None, now: float | None = None,
-              colour_varies: bool = False, leaving: bool = False) -> Verdict:
+              colour_varies: bool = False, leaving: bool = False,
+              target_unlike: bool | None = None) -> Verdict:
         """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
 
         `track_distance`: the tracked box's colour distance to the target's template (-1: unknown);
@@ -189,7 +190,8 @@ class Verification:
         check's time; checks asked for early (a box unlike the target) confirm an absence quickly, but a
         disagreement counts at most once per `verify_interval_s`, as with regular checks only, and the
         misses that make an absence must span `absence_span_s` unless the target was `leaving` (a
-        published box touched the frame's edge in the last second).
+        published box touched the frame's edge in the last second). `target_unlike`: the same template
+        check of the detection's box.
         """
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
@@ -233,12 +235,15 @@ class Verification:
         if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
             return Verdict(KEEP, "verify:lookalike")
-        if (moved and score is not None and score < self.s.unsure_score and track_unlike is not False
+        unsure = score is not None and score < self.s.unsure_score and track_unlike is not False
+        told_apart = track_unlike is True and target_unlike is False
+        if (moved and (unsure or told_apart)
                 and target_distance <= self.s.appearance_max_distance < track_distance):
-            # The tracker is unsure, the track fails the target's colour check where the detection
-            # passes it, and the tracker's template does not vouch for the track: the tracker is slipping
-            # off its target (a fast rider), which the next check may no longer find near the track.
-            # Now, not after `verify_failures` checks.
+            # The track fails the target's colour check where the detection passes it, and either the
+            # tracker is unsure and its template does not vouch for the track (a fast rider slipping out
+            # of the box, whom the next check may no longer find near it), or the template itself finds
+            # the track unlike the target and the detection like it (a track that slid onto a wave,
+            # where NanoTrack's score stays high). Now, not after `verify_failures` checks.
             self.disagreements = 0
             return Verdict(REINIT, "verify:moved")
         if now is not None and now - self.counted_ts < self.s.verify_interval_s:

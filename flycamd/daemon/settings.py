@@ -199,7 +199,8 @@ class ReinitSettings:
         "a tracker score below this means the tracker is unsure of its box: a check whose detection "
         "passes the target's colour check where the track fails it then re-initialises at once "
         "(NanoTrack's score stays above 0.9 on background but drops when a fast target slips out; "
-        "0: never)",
+        "0: never unsure). With reinit.patch_check the same check also re-initialises at once, whatever "
+        "the score, when the template finds the track unlike the target and the detection like it",
         min=0.0,
         max=1.0,
     )

@@ -55,7 +55,7 @@ RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the 
 FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # after the target left at the frame's edge, only the unseen tracker's place can
 # bring it back for this long
-DETECTION_REASONS = ("start", "lost", "verify")  # inits on a detector's box (the others: a person's, the track's)
+DETECTION_REASONS = ("start", "lost", "verify")  # inits on a detector's box (others: a person's, the track's)
 MOTION_WINDOW_S = 1.0  # the target's speed is its published box's net motion over this long
 
 
@@ -411,15 +411,17 @@ class TrackRun:
         if self.state != TrackState.TRACKING:
             return None
         tracked, score, track_d = self._track_at(answer.frame_index)
-        track_unlike = checked = None
+        track_unlike = target_unlike = checked = None
         if self.patches is not None and tracked is not None:
             checked = self.read_frame(answer.frame_index)
             track_unlike = self.patches.unlike(track_d)
+            if checked is not None and answer.target is not None:
+                target_unlike = self.patches.unlike(self.patches.distance(checked, answer.target))
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
                                           answer.track_distance, answer.target_distance,
                                           track_unlike, self.clock() if self.patches else None,
                                           self.patches is not None and self.patches.colour_varies(),
-                                          self._leaving())
+                                          self._leaving(), target_unlike)
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
             # The detector confirms this view of the target; a box the template finds unlike is never
@@ -435,7 +437,7 @@ class TrackRun:
             self._event = verdict.event
             return TrackResult(None, False)
         if verdict.action == REINIT and answer.target is not None:
-            logger.info("frame %d: a confident detection disagrees with the track: re-initialising", index)
+            logger.info("frame %d: re-initialising on the detector's check (%s)", index, verdict.event)
             result = self._init_compensated(answer.frame_index, answer.target, index, frame, "verify")
             self._event = verdict.event
             return result
