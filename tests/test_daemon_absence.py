@@ -332,7 +332,7 @@ def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_
         advance(k)
         k += 1
     tracker = run.tracker
-    tight = Box(TARGET.x + 6, TARGET.y + 6, 12, 36)  # inside, a third of the box: 2.7x smaller than at first
+    tight = Box(TARGET.x + 6, TARGET.y + 6, 12, 36)  # inside, 3/8 of the target's area: ratio ~2.7
     s, _ = check(k, tight)
     assert s.event == "verify:swollen" and run.tracker is not tracker
     assert s.result.box.iou(tight) > 0.5 and run.verification.framing == 1.0

@@ -113,7 +113,7 @@ def test_a_sure_tracker_off_its_target_is_reinitialised_when_the_template_tells_
     assert judge(True, True).action == KEEP
     assert judge(None, False).action == KEEP
     assert judge(False, False).action == KEEP
-    # the colour checks still have to agree: the detection passes (0.3), the track fails (0.6)
+    # the colour checks must agree too: a track that passes its own (0.4 <= 0.45) is not moved
     v.disagreements = 0
     assert v.judge(found, 0.9, track, 0.99, 0.4, 0.3, True, 1.0, target_unlike=False).action == KEEP
 
