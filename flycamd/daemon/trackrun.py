@@ -56,6 +56,7 @@ FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over i
 HIDDEN_HOLD_S = 1.0  # after the target left at the frame's edge, only the unseen tracker's place can
 # bring it back for this long
 DETECTION_REASONS = ("start", "lost", "verify")  # inits on a detector's box (others: a person's, the track's)
+NEW_TARGET_REASONS = ("select", "initial_box", "start")  # inits that start a target afresh (template, trust)
 MOTION_WINDOW_S = 1.0  # the target's speed is its published box's net motion over this long
 
 
@@ -329,20 +330,20 @@ class TrackRun:
         """A selection starts the grey template afresh; a re-acquisition keeps the target's."""
         if self.patches is None or box is None:
             return
-        if reason in ("select", "initial_box", "start") or not self.patches.views:
+        if reason in NEW_TARGET_REASONS or not self.patches.views:
             self.patches.start(frame, box, self.clock())
             self._template_frame = frame
 
     def _now_tracking(self, reason: str) -> None:
         metrics.REINITS.labels(reason=reason).inc()
-        if reason in ("select", "initial_box", "start"):
+        if reason in NEW_TARGET_REASONS:
             self.trusted = True
         elif reason == "lost":
             self.trusted = False
         self.ever_tracked = True
         self.hidden, self._like_run, self._refused = None, 0, None
         self.confirmed_ts = self.clock()
-        if reason in ("select", "initial_box", "start"):
+        if reason in NEW_TARGET_REASONS:
             self.motion.clear()
             self._edge_ts = None
         self.loss.reset()
@@ -398,7 +399,7 @@ class TrackRun:
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
-            if self._unlike_on(answer.frame_index, answer.target, FAR_MARGIN):
+            if self._unlike_on(answer.frame_index, answer.target, FAR_MARGIN) is True:
                 # Far from the target's look (a detection's box is framed unlike the tracker's, so only a
                 # wide margin means someone else): a companion, not the target coming back. The next
                 # request asks the detector for anyone but them.
@@ -416,7 +417,7 @@ class TrackRun:
             checked = self.read_frame(answer.frame_index)
             track_unlike = self.patches.unlike(track_d)
             if checked is not None and answer.target is not None:
-                target_unlike = self.patches.unlike(self.patches.distance(checked, answer.target))
+                target_unlike = self._unlike_on(answer.frame_index, answer.target, frame=checked)
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
                                           answer.track_distance, answer.target_distance,
                                           track_unlike, self.clock() if self.patches else None,
@@ -443,12 +444,14 @@ class TrackRun:
             return result
         return None
 
-    def _unlike_on(self, index: int, box: Box, margin: float = 1.0) -> bool:
-        """The template says `box` on frame `index` is not the target (False without evidence)."""
+    def _unlike_on(self, index: int, box: Box, margin: float = 1.0,
+                   frame: np.ndarray | None = None) -> bool | None:
+        """The template's word on `box` on frame `index` (`frame` if already read): True unlike the
+        target, False like it, None without evidence (no template, the frame gone)."""
         if self.patches is None:
-            return False
-        frame = self.read_frame(index)
-        return frame is not None and self.patches.unlike(self.patches.distance(frame, box), margin) is True
+            return None
+        frame = self.read_frame(index) if frame is None else frame
+        return None if frame is None else self.patches.unlike(self.patches.distance(frame, box), margin)
 
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
