@@ -261,6 +261,7 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
                 seen = Box(start_x + k - 1, TARGET.y, TARGET.w, TARGET.h)
                 link.answer = DetectionAnswer(link.answered, VERIFY, k - 1, now[0], 1, seen, 0.9, 0.03)
                 agreed.append(now[0])
+                link.last_seen = seen
             else:
                 link.answer = DetectionAnswer(link.answered, VERIFY, k - 1, now[0], 0, None, 0.0, 0.03)
         s = step(k)
@@ -282,6 +283,9 @@ def test_the_search_reaches_as_far_as_the_target_can_have_gone_at_its_speed(mode
     # since the last agreeing check, at the target's speed (its boxes stop at the loss)
     assert request.reach_px == pytest.approx(25.0 * (now[0] - agreed[-1]), rel=0.15)
     assert request.reach_px > 0
+    # ... from where it was last placed: the last agreeing check's detection, not the tracker's last box
+    assert request.placed == link.last_seen and link.last_seen.x < 100 + 25
+    assert request.box != request.placed
 
 
 @pytest.mark.parametrize(("start_x", "taken"), [(100, True), (W - TARGET.w - 27, False)])

@@ -242,6 +242,11 @@ def test_acquisition_skips_the_detection_the_tracker_refused() -> None:
     assert pick_target([near, beside], lost, frame, (0,), model) is near
     refused = DetectionRequest(3, ACQUIRE, track, lost_s=1.0, exclude=Box(25, 21, 30, 60))  # near, moved
     assert pick_target([near, beside], refused, frame, (0,), model) is beside
+    # Nobody else qualifies (the far one is outside the gate of 2 diagonals, 134 px): the refused one
+    # is offered again, for the tracker to judge afresh on this frame (the target coming out of cover).
+    far = Detection(Box(300, 20, 30, 60), 0, 0.95)  # 280 px away: outside the gate
+    assert pick_target([near, far], refused, frame, (0,), model) is near
+    assert pick_target([far], refused, frame, (0,), model) is None
 
 
 def test_the_acquisition_gate_reaches_as_far_as_the_target_can_have_moved() -> None:
@@ -256,6 +261,23 @@ def test_the_acquisition_gate_reaches_as_far_as_the_target_can_have_moved() -> N
     assert pick_target([ahead], reach, frame, (0,), model) is None
     reach = DetectionRequest(2, ACQUIRE, track, reach_px=51.0)
     assert pick_target([ahead], reach, frame, (0,), model) is ahead
+
+
+def test_the_acquisition_gate_is_also_centred_where_the_target_was_last_placed() -> None:
+    frame = np.zeros((200, 400, 3), np.uint8)
+    frame[:, :, 2] = 255
+    drifted = Box(20, 20, 30, 40)  # the tracker's last box, off the target; diagonal 50: gate 100 px
+    placed = Box(200, 20, 30, 40)  # the last agreeing check's detection
+    model = AppearanceModel(max_distance=1.0)
+    model.learn(frame, placed)
+    back = Detection(Box(260, 20, 30, 40), 0, 0.9)  # 240 px from the last box, 60 px from the placed one
+    assert pick_target([back], DetectionRequest(2, ACQUIRE, drifted), frame, (0,), model) is None
+    both = DetectionRequest(2, ACQUIRE, drifted, placed=placed)
+    assert pick_target([back], both, frame, (0,), model) is back
+    beyond = Detection(Box(330, 20, 30, 40), 0, 0.9)  # 130 px from the placed box: outside both gates
+    assert pick_target([beyond], both, frame, (0,), model) is None
+    near_last = Detection(Box(80, 20, 30, 40), 0, 0.9)  # 60 px from the last box: its gate still counts
+    assert pick_target([near_last], both, frame, (0,), model) is near_last
 
 
 def test_the_targets_shape_is_the_median_aspect_of_boxes_not_cut_by_the_frame_edge() -> None:

@@ -68,7 +68,7 @@ def test_lossless_writer_waits_for_the_tracker(ring):
 
 def test_mailbox_messages_and_sequence(ring):
     box = ring.mailbox(0)
-    assert box.peek() == (0, pytest.approx(np.zeros(15)))
+    assert box.peek() == (0, pytest.approx(np.zeros(31)))
     box.post([1.5, 2.5])
     seq, payload = box.peek()
     assert seq == 2 and list(payload[:3]) == [1.5, 2.5, 0.0]
@@ -83,9 +83,10 @@ def test_mailbox_messages_and_sequence(ring):
 def test_detection_request_and_answer_round_trip(ring):
     DetectionRequest(17, VERIFY, Box(1, 2, 3, 4)).post(ring.mailbox(0))
     assert DetectionRequest.take(ring.mailbox(0)) == DetectionRequest(17, VERIFY, Box(1, 2, 3, 4))
-    refused = DetectionRequest(18, ACQUIRE, Box(1, 2, 3, 4), 1.5, True, 3, False, Box(9, 10, 11, 12), 37.5)
+    refused = DetectionRequest(18, ACQUIRE, Box(1, 2, 3, 4), 1.5, True, 3, False, Box(9, 10, 11, 12), 37.5,
+                               Box(5, 6, 7, 8))
     refused.post(ring.mailbox(0))
-    assert DetectionRequest.take(ring.mailbox(0)) == refused  # every field, in the mailbox's 15 cells
+    assert DetectionRequest.take(ring.mailbox(0)) == refused  # every field, in 19 of the mailbox's 31 cells
     DetectionRequest(19, ACQUIRE, None, 2.0, True).post(ring.mailbox(0))
     assert DetectionRequest.take(ring.mailbox(0)) == DetectionRequest(19, ACQUIRE, None, 2.0, True)
     answer = DetectionAnswer(17, VERIFY, 42, 12.25, 3, Box(5, 6, 7, 8), 0.75, 0.031)

@@ -36,7 +36,10 @@ class DetectionRequest:
     `lost_s`: seconds since the target was lost (widens the acquisition gate); `full_frame`: run on the
     whole frame rather than on a crop around `box` (with no box: a crop at the frame's centre);
     `reach_px`: how far the target may have moved since it was last placed, at the speed it was moving
-    (widens the acquisition gate by that; not the crop).
+    (widens the acquisition gate by that; not the crop). `placed`: where it was last placed (the
+    initial box or the last agreeing check's detection): the acquisition gate has a second centre there,
+    since the boxes the tracker published after it are unconfirmed (a tracker that drifted off the
+    target before the absence was confirmed).
     """
 
     request_id: int
@@ -48,14 +51,16 @@ class DetectionRequest:
     learn: bool = True  # the track descends from the selection: an agreeing check may teach the template
     exclude: Box | None = None  # acquire: someone the tracker refused (not the target): pick anyone else
     reach_px: float = 0.0
+    placed: Box | None = None  # acquire: where the target was last placed (the gate's second centre)
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
-        b, e = self.box, self.exclude
+        b, e, p = self.box, self.exclude, self.placed
         mailbox.post(
             [self.request_id, self.purpose, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
              self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0,
-             *((e.x, e.y, e.w, e.h) if e else (0,) * 4), self.reach_px]
+             *((e.x, e.y, e.w, e.h) if e else (0,) * 4), self.reach_px,
+             *((p.x, p.y, p.w, p.h) if p else (0,) * 4)]
         )
 
     @classmethod
@@ -67,8 +72,9 @@ class DetectionRequest:
         v = got[1]
         box = Box(v[2], v[3], v[4], v[5]) if v[4] > 0 and v[5] > 0 else None  # boxes have an area
         exclude = Box(v[10], v[11], v[12], v[13]) if v[12] > 0 and v[13] > 0 else None
+        placed = Box(v[15], v[16], v[17], v[18]) if v[17] > 0 and v[18] > 0 else None
         return cls(int(v[0]), int(v[1]), box, float(v[6]), bool(v[7]), int(v[8]), bool(v[9]), exclude,
-                   float(v[14]))
+                   float(v[14]), placed)
 
 
 @dataclass(frozen=True)
@@ -233,6 +239,17 @@ def widened_jump(lost_s: float, growth_per_s: float) -> float:
     return DEFAULT_MAX_CENTRE_JUMP_BOXES * (1.0 + growth_per_s * max(0.0, lost_s))
 
 
+def in_widened_gate(detection, centre: Box, request: DetectionRequest, growth_per_s: float,  # noqa: ANN001
+                    size: tuple[int, int]) -> bool:
+    """The acquisition gate around `centre`: `widened_jump` of its diagonals plus the request's reach."""
+    from flycamd.detectors import within_gate
+
+    diagonal = max(math.hypot(centre.w, centre.h), 1e-9)
+    jump = widened_jump(request.lost_s, growth_per_s) + request.reach_px / diagonal  # in diagonals
+    return within_gate(detection, centre, frame_size=size, max_centre_jump=0.0,
+                       max_centre_jump_boxes=jump, max_scale_change=3.0)
+
+
 def pick_target(
     detections: list,
     request: DetectionRequest,
@@ -246,8 +263,10 @@ def pick_target(
     Verify: the detection within the gate around the tracked box that best continues it (the tracker
     judges agreement); one that agrees (IoU >= 0.4) teaches the appearance model if the request says
     the track descends from the selection. Acquire: among the detections whose appearance matches the
-    target, the best continuation within a gate around the last box that widens with the time since
-    the loss; while nothing is learnt, else the most confident anywhere.
+    target, the best continuation within a gate around the last box (or where the target was last
+    placed) that widens with the time since the loss; while nothing is learnt, else the most confident
+    anywhere. A detection the tracker refused (`exclude`) is offered again only when nobody else
+    qualifies: the tracker judges it afresh (the target's look changes, coming out from cover).
     """
     from flycamd.detectors import match_score, within_gate
 
@@ -267,8 +286,20 @@ def pick_target(
         if best.box.iou(request.box) >= 0.4 and request.learn:
             appearance.learn(frame, best.box)
         return best
-    if request.exclude is not None:  # the tracker refused this one: someone else, if anyone
-        candidates = [d for d in candidates if d.box.iou(request.exclude) < EXCLUDE_IOU]
+    if request.exclude is not None:  # the tracker refused this one: someone else first
+        others = [d for d in candidates if d.box.iou(request.exclude) < EXCLUDE_IOU]
+        found = _acquire(others, request, frame, appearance, gate_growth_per_s)
+        if found is not None:
+            return found
+    return _acquire(candidates, request, frame, appearance, gate_growth_per_s)
+
+
+def _acquire(candidates: list, request: DetectionRequest, frame: np.ndarray, appearance: AppearanceModel,
+             gate_growth_per_s: float):  # noqa: ANN202 - Detection | None
+    """`pick_target`'s acquisition among `candidates`."""
+    from flycamd.detectors import match_score
+
+    size = (frame.shape[1], frame.shape[0])
     scored = [(appearance.distance(frame, d.box), d) for d in candidates]
     matching = [(dist, d) for dist, d in scored if dist <= appearance.max_distance]
     logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],
@@ -276,13 +307,11 @@ def pick_target(
     if not matching:
         return None
     if request.box is not None:
-        diagonal = max(math.hypot(request.box.w, request.box.h), 1e-9)
-        jump = widened_jump(request.lost_s, gate_growth_per_s) + request.reach_px / diagonal  # in diagonals
         shape = appearance.shape or request.box  # the last box may have drifted out of shape
         matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
+        centres = [request.box] + ([request.placed] if request.placed is not None else [])
         gated = [(dist, d) for dist, d in matching
-                 if within_gate(d, request.box, frame_size=size, max_centre_jump=0.0,
-                                max_centre_jump_boxes=jump, max_scale_change=3.0)]
+                 if any(in_widened_gate(d, centre, request, gate_growth_per_s, size) for centre in centres)]
         if gated:
             return max(gated, key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence))[1]
         if appearance.views:  # a known target is looked for only inside the gate, which widens with time

@@ -62,7 +62,7 @@ class RingSpec:
 class FrameRing:
     """A ring of BGR frame slots in shared memory; `create` in the supervisor, `attach` in children."""
 
-    MAILBOX_CELLS = 96  # six mailboxes of 16 cells
+    MAILBOX_CELLS = 192  # six mailboxes of 32 cells
 
     def __init__(
         self,
@@ -105,7 +105,7 @@ class FrameRing:
         header = shared_memory.SharedMemory(name=spec.header_name)
         return cls(spec, data, header, owner=False)
 
-    def mailbox(self, index: int, cells: int = 16) -> Mailbox:
+    def mailbox(self, index: int, cells: int = 32) -> Mailbox:
         """Mailbox number `index` (of `cells` float64 cells) inside the header block."""
         start = index * cells
         if start + cells > self.spec.mailbox_cells:

@@ -149,6 +149,7 @@ class TrackRun:
         self._frame_size = (0, 0)
         self.motion: deque[tuple[float, float, float]] = deque()  # (time, centre x, y) of published boxes
         self.confirmed_ts: float | None = None  # when the target was last placed (init, agreeing check)
+        self.placed: Box | None = None  # where: the initial box, or the agreeing check's detection
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -322,7 +323,7 @@ class TrackRun:
             return None
         self.tracker = self.make_tracker()
         self.tracker.init(frame, clipped)
-        self._now_tracking(reason)
+        self._now_tracking(reason, clipped)
         self._template_on_init(reason, frame, clipped)
         return TrackResult(clipped, True, None)
 
@@ -334,7 +335,7 @@ class TrackRun:
             self.patches.start(frame, box, self.clock())
             self._template_frame = frame
 
-    def _now_tracking(self, reason: str) -> None:
+    def _now_tracking(self, reason: str, box: Box) -> None:
         metrics.REINITS.labels(reason=reason).inc()
         if reason in NEW_TARGET_REASONS:
             self.trusted = True
@@ -342,7 +343,7 @@ class TrackRun:
             self.trusted = False
         self.ever_tracked = True
         self.hidden, self._like_run, self._refused = None, 0, None
-        self.confirmed_ts = self.clock()
+        self.confirmed_ts, self.placed = self.clock(), box
         if reason in NEW_TARGET_REASONS:
             self.motion.clear()
             self._edge_ts = None
@@ -429,7 +430,7 @@ class TrackRun:
             # learnt (a detection overlapping a track on background must not teach the background).
             self.patches.learn(checked, tracked, track_d)
         if verdict.event == "verify:agree":
-            self.confirmed_ts = answer.capture_ts
+            self.confirmed_ts, self.placed = answer.capture_ts, answer.target
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
@@ -478,7 +479,7 @@ class TrackRun:
                 self.tracker, result = got
                 logger.info("frame %d: re-initialised (%s) on frame %d at %s, caught up %d frames in "
                             "%.0f ms to %s", index, reason, k, box, lag, catchup_s * 1e3, result.box)
-                self._now_tracking(reason)
+                self._now_tracking(reason, result.box)
                 self._template_on_init(reason, frame, result.box)
                 return self._checked(result, frame.shape[1], frame.shape[0])
         logger.info("frame %d: re-initialised (%s) on the newest frame with the box of frame %d: %s",
@@ -499,7 +500,7 @@ class TrackRun:
             box = self.last_box
             full = self.acquisition.full_frame(box is not None)
             request = DetectionRequest(0, ACQUIRE, box, self.acquisition.lost_for(now), full,
-                                       reach_px=self.reach(now))
+                                       reach_px=self.reach(now), placed=self.placed)
         else:
             if not self.verification.due(now):
                 return
@@ -507,7 +508,8 @@ class TrackRun:
         self._next_id += 1
         request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
                                    request.full_frame, self.target_id, self.trusted,
-                                   self._refused if request.purpose == ACQUIRE else None, request.reach_px)
+                                   self._refused if request.purpose == ACQUIRE else None, request.reach_px,
+                                   request.placed)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
