@@ -16,7 +16,7 @@ from flycamd.core import Box, TrackState
 from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer
 from flycamd.daemon.policy import KEEP, LOSE, REINIT, PatchTemplate, Verification
 from flycamd.daemon.settings import DaemonConfig
-from flycamd.daemon.trackrun import TrackRun
+from flycamd.daemon.trackrun import FAR_MARGIN, TrackRun
 
 W, H = 320, 240
 TARGET = Box(150, 100, 24, 48)
@@ -270,6 +270,7 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
         if s.state == TrackState.LOST:
             break
     assert s.state == TrackState.LOST and s.event == "verify:absent"
+    link.frames = frames  # a test may draw what the detector answers about next
     return run, link, step, velocity, agreed, now, k
 
 
@@ -302,6 +303,34 @@ def test_someone_elsewhere_is_held_off_for_a_while_only_after_the_target_left_th
     s = step(absent_at + 1)
     assert (s.state == TrackState.TRACKING) is taken
     assert (s.event == "init:lost") is taken
+
+
+@pytest.mark.parametrize("others", [True, False])
+def test_a_search_takes_the_first_candidate_the_template_does_not_find_far_from_the_target(
+        models_dir, others) -> None:
+    # The target vanished mid-frame; it is back at frame `absent_at` 20 px left of where it was, and the
+    # detector's best candidate is a box on the background (someone else, to the template).
+    run, link, step, _, _, now, absent_at = _absent_after_25_frames(100)
+    back = Box(105, TARGET.y, TARGET.w, TARGET.h)
+    link.frames[absent_at] = _with_target(link.frames[absent_at], back)
+    elsewhere = Box(40, 150, TARGET.w, TARGET.h)
+    assert run._unlike_on(absent_at, elsewhere, FAR_MARGIN) is True
+    assert run._unlike_on(absent_at, back, FAR_MARGIN) is False
+    link.answer = DetectionAnswer(link.posted[-1].request_id, ACQUIRE, absent_at, now[0], 2, elsewhere,
+                                  0.9, 0.03, others=(back,) if others else ())
+    s = step(absent_at + 1)
+    if others:  # the next candidate is judged: the target, taken
+        assert (s.state, s.event) == (TrackState.TRACKING, "init:lost")
+        assert run.placed.iou(back) > 0.5 and run._refused is None  # started on it, caught up one frame
+    else:  # nobody else: refused, and the next request asks for anyone but them
+        assert (s.state, s.event) == (TrackState.LOST, "acquire:unlike")
+        assert run._refused == elsewhere
+        asked = len(link.posted)
+        for k in range(absent_at + 2, absent_at + 20):  # the search is paced after an empty answer
+            step(k)
+            if len(link.posted) > asked:
+                break
+        assert link.posted[-1].purpose == ACQUIRE and link.posted[-1].exclude == elsewhere
 
 
 def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_on_it(models_dir) -> None:

@@ -249,6 +249,37 @@ def test_acquisition_skips_the_detection_the_tracker_refused() -> None:
     assert pick_target([far], refused, frame, (0,), model) is None
 
 
+def test_an_acquisition_answer_ranks_its_candidates_with_the_refused_one_last() -> None:
+    from flycamd.daemon.detector import DetectorService, rank_candidates
+
+    frame = np.zeros((200, 400, 3), np.uint8)
+    frame[:, :, 2] = 255
+    track = Box(20, 20, 30, 60)  # diagonal 67 px: the gate at lost_s 1 (growth 0.5/s) is 3 of them, 201 px
+    model = AppearanceModel(max_distance=1.0)  # the colour tells nobody apart here
+    model.learn(frame, track)
+    near = Detection(Box(24, 20, 30, 60), 0, 0.9)
+    beside = Detection(Box(90, 20, 30, 60), 0, 0.8)
+    far = Detection(Box(300, 20, 30, 60), 0, 0.95)  # 280 px away: outside the gate
+    lost = DetectionRequest(2, ACQUIRE, track, lost_s=1.0)
+    assert rank_candidates([far, beside, near], lost, frame, (0,), model, 0.5) == [near, beside]
+    refused = DetectionRequest(3, ACQUIRE, track, lost_s=1.0, exclude=Box(25, 21, 30, 60))
+    assert rank_candidates([far, beside, near], refused, frame, (0,), model, 0.5) == [beside, near]
+
+    class Scripted:  # a detector that finds these three on any image
+        input_size = 416
+
+        def detect(self, image: np.ndarray) -> list:
+            return [far, beside, near]
+
+    service = DetectorService(Scripted(), DaemonConfig())
+    service.appearance = model
+    answer = service.answer(DetectionRequest(3, ACQUIRE, track, 1.0, True, exclude=Box(25, 21, 30, 60)),
+                            7, frame, 1.0)
+    assert answer.target == beside.box and answer.others == (near.box,)
+    check = service.answer(DetectionRequest(4, VERIFY, track, 0.0, True), 8, frame, 1.1)
+    assert check.target == near.box and check.others == ()  # a check answers with one box
+
+
 def test_the_acquisition_gate_reaches_as_far_as_the_target_can_have_moved() -> None:
     frame = np.zeros((200, 400, 3), np.uint8)
     frame[:, :, 2] = 255

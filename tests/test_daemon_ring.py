@@ -92,6 +92,10 @@ def test_detection_request_and_answer_round_trip(ring):
     answer = DetectionAnswer(17, VERIFY, 42, 12.25, 3, Box(5, 6, 7, 8), 0.75, 0.031)
     answer.post(ring.mailbox(1))
     assert DetectionAnswer.take(ring.mailbox(1)) == answer
+    searched = DetectionAnswer(19, ACQUIRE, 44, 13.5, 3, Box(5, 6, 7, 8), 0.75, 0.031, -1.0, -1.0,
+                               (Box(1, 2, 3, 4), Box(9, 10, 11, 12)))
+    searched.post(ring.mailbox(1))
+    assert DetectionAnswer.take(ring.mailbox(1)) == searched  # with its two next candidates
     DetectionAnswer(18, 0, 43, 13.0, 0, None, 0.0, 0.02).post(ring.mailbox(1))
     assert DetectionAnswer.take(ring.mailbox(1)).target is None
 

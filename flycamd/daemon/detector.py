@@ -26,6 +26,7 @@ logger = logging.getLogger(__name__)
 REQUEST_MAILBOX = 0
 ANSWER_MAILBOX = 1
 ACQUIRE, VERIFY = 0, 1
+MAX_OTHERS = 2  # an acquisition answer carries the best candidate and up to this many after it
 PURPOSES = {ACQUIRE: "acquire", VERIFY: "verify"}
 
 
@@ -95,10 +96,12 @@ class DetectionAnswer:
     inference_s: float
     track_distance: float = -1.0
     target_distance: float = -1.0  # the same for the target box
+    others: tuple[Box, ...] = ()  # acquire: the next candidates after `target`, best first
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the answer mailbox."""
         t = self.target
+        others = [v for b in self.others[:MAX_OTHERS] for v in (b.x, b.y, b.w, b.h)]
         mailbox.post(
             [
                 self.request_id,
@@ -112,6 +115,7 @@ class DetectionAnswer:
                 self.inference_s,
                 self.track_distance,
                 self.target_distance,
+                *others,
             ]
         )
 
@@ -123,9 +127,11 @@ class DetectionAnswer:
             return None
         v = got[1]
         target = Box(v[6], v[7], v[8], v[9]) if v[5] else None
+        others = tuple(Box(*(float(x) for x in v[k:k + 4])) for k in range(14, 14 + 4 * MAX_OTHERS, 4)
+                       if v[k + 2] > 0 and v[k + 3] > 0)
         return cls(
             int(v[0]), int(v[1]), int(v[2]), float(v[3]), int(v[4]), target, float(v[10]), float(v[11]),
-            float(v[12]), float(v[13]),
+            float(v[12]), float(v[13]), others,
         )
 
 
@@ -265,14 +271,15 @@ def pick_target(
     the track descends from the selection. Acquire: among the detections whose appearance matches the
     target, the best continuation within a gate around the last box (or where the target was last
     placed) that widens with the time since the loss; while nothing is learnt, else the most confident
-    anywhere. A detection the tracker refused (`exclude`) is offered again only when nobody else
-    qualifies: the tracker judges it afresh (the target's look changes, coming out from cover).
+    anywhere (`rank_candidates` gives them all, best first). A detection the tracker refused
+    (`exclude`) comes after everyone else, not never: the tracker judges it afresh (the target's look
+    changes, coming out from cover).
     """
     from flycamd.detectors import match_score, within_gate
 
-    size = (frame.shape[1], frame.shape[0])
-    candidates = [d for d in detections if d.class_id in classes]
     if request.purpose == VERIFY:
+        size = (frame.shape[1], frame.shape[0])
+        candidates = [d for d in detections if d.class_id in classes]
         if request.box is None:
             return None
         # The shape of the track or the target's learnt shape: the tracked box may have drifted out of
@@ -286,17 +293,31 @@ def pick_target(
         if best.box.iou(request.box) >= 0.4 and request.learn:
             appearance.learn(frame, best.box)
         return best
-    if request.exclude is not None:  # the tracker refused this one: someone else first
-        others = [d for d in candidates if d.box.iou(request.exclude) < EXCLUDE_IOU]
-        found = _acquire(others, request, frame, appearance, gate_growth_per_s)
-        if found is not None:
-            return found
-    return _acquire(candidates, request, frame, appearance, gate_growth_per_s)
+    ranked = rank_candidates(detections, request, frame, classes, appearance, gate_growth_per_s)
+    return ranked[0] if ranked else None
 
 
-def _acquire(candidates: list, request: DetectionRequest, frame: np.ndarray, appearance: AppearanceModel,
-             gate_growth_per_s: float):  # noqa: ANN202 - Detection | None
-    """`pick_target`'s acquisition among `candidates`."""
+def rank_candidates(
+    detections: list,
+    request: DetectionRequest,
+    frame: np.ndarray,
+    classes: tuple[int, ...],
+    appearance: AppearanceModel,
+    gate_growth_per_s: float = 0.0,
+) -> list:
+    """Acquire: the detections that may be the target, best first (`pick_target`), the one the tracker
+    refused (`exclude`) after everyone else."""
+    candidates = [d for d in detections if d.class_id in classes]
+    if request.exclude is None:
+        return _ranked(candidates, request, frame, appearance, gate_growth_per_s)
+    refused = [d for d in candidates if d.box.iou(request.exclude) >= EXCLUDE_IOU]
+    others = [d for d in candidates if all(d is not r for r in refused)]
+    return (_ranked(others, request, frame, appearance, gate_growth_per_s)
+            + _ranked(refused, request, frame, appearance, gate_growth_per_s))
+
+
+def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appearance: AppearanceModel,
+            gate_growth_per_s: float) -> list:
     from flycamd.detectors import match_score
 
     size = (frame.shape[1], frame.shape[0])
@@ -304,8 +325,6 @@ def _acquire(candidates: list, request: DetectionRequest, frame: np.ndarray, app
     matching = [(dist, d) for dist, d in scored if dist <= appearance.max_distance]
     logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],
                  len(appearance.views))
-    if not matching:
-        return None
     if request.box is not None:
         shape = appearance.shape or request.box  # the last box may have drifted out of shape
         matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
@@ -313,14 +332,13 @@ def _acquire(candidates: list, request: DetectionRequest, frame: np.ndarray, app
         gated = [(dist, d) for dist, d in matching
                  if any(in_widened_gate(d, centre, request, gate_growth_per_s, size) for centre in centres)]
         if gated:
-            return max(gated, key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence))[1]
+            gated.sort(key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence), reverse=True)
+            return [d for _, d in gated]
         if appearance.views:  # a known target is looked for only inside the gate, which widens with time
-            return None
-    if not matching:
-        return None
+            return []
     if not appearance.views:
-        return max(matching, key=lambda t: t[1].confidence)[1]
-    return min(matching, key=lambda t: (t[0], -t[1].confidence))[1]
+        return [d for _, d in sorted(matching, key=lambda t: t[1].confidence, reverse=True)]
+    return [d for _, d in sorted(matching, key=lambda t: (t[0], -t[1].confidence))]
 
 
 def crop_around(box: Box, width: int, height: int, side: float) -> tuple[int, int, int, int]:
@@ -386,10 +404,15 @@ class DetectorService:
             classes = self.classes[:1]
         else:
             classes = self.classes
+        others: list = []
         if request.purpose == ACQUIRE and request.target_id and not self.appearance.views:
             # A selected target that the detector never confirmed (a face, a tiny rider): any detection
             # could be someone else, so re-acquisition is left to the tracker.
             target = None
+        elif request.purpose == ACQUIRE:
+            ranked = rank_candidates(detections, request, frame, classes, self.appearance,
+                                     self.reinit.gate_growth_per_s)
+            target, others = (ranked[0], ranked[1:1 + MAX_OTHERS]) if ranked else (None, [])
         else:
             target = pick_target(detections, request, frame, classes, self.appearance,
                                  self.reinit.gate_growth_per_s)
@@ -403,7 +426,8 @@ class DetectorService:
                 target_distance = self.appearance.distance(frame, target.box)
         return DetectionAnswer(request.request_id, request.purpose, index, capture_ts, len(detections),
                                target.box if target else None, target.confidence if target else 0.0,
-                               inference_s, track_distance, target_distance)
+                               inference_s, track_distance, target_distance,
+                               tuple(d.box for d in others))
 
 
 def detector_main(ctx: ChildContext, cfg: DaemonConfig, ring_spec: RingSpec) -> int:

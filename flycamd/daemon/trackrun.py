@@ -388,9 +388,10 @@ class TrackRun:
             if answer.target is None:
                 self.acquisition.nothing_found(self.clock())
                 return None
+            candidates = [answer.target, *answer.others]
             if self.hidden is not None:
                 unseen = self.hidden.get(answer.frame_index)
-                if unseen is not None and answer.target.iou(unseen) >= 0.3:
+                if unseen is not None and any(c.iou(unseen) >= 0.3 for c in candidates):
                     self._unhide("recovered:detector")  # found where the unseen tracker is
                     return None
                 # Shortly after the target left the frame at its edge, someone elsewhere is someone
@@ -400,16 +401,19 @@ class TrackRun:
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
-            if self._unlike_on(answer.frame_index, answer.target, FAR_MARGIN) is True:
-                # Far from the target's look (a detection's box is framed unlike the tracker's, so only a
-                # wide margin means someone else): a companion, not the target coming back. The next
-                # request asks the detector for anyone but them.
-                self.acquisition.nothing_found(self.clock())
-                self._refused = answer.target
-                self._event = "acquire:unlike"
-                return None
-            reason = "lost" if self.ever_tracked else "start"
-            return self._init_compensated(answer.frame_index, answer.target, index, frame, reason)
+            # The candidates in the detector's order; one far from the target's look (a detection's box
+            # is framed unlike the tracker's, so only a wide margin means someone else) is a companion,
+            # not the target coming back: the next one is judged. If all are, the next request asks
+            # the detector for anyone but the first.
+            checked = self.read_frame(answer.frame_index) if self.patches is not None else None
+            for candidate in candidates:
+                if self._unlike_on(answer.frame_index, candidate, FAR_MARGIN, checked) is not True:
+                    reason = "lost" if self.ever_tracked else "start"
+                    return self._init_compensated(answer.frame_index, candidate, index, frame, reason)
+            self.acquisition.nothing_found(self.clock())
+            self._refused = answer.target
+            self._event = "acquire:unlike"
+            return None
         if self.state != TrackState.TRACKING:
             return None
         tracked, score, track_d = self._track_at(answer.frame_index)
