@@ -50,7 +50,7 @@ class DetectionRequest:
     full_frame: bool = False
     target_id: int = 0  # changes with each ground-station selection: a new target to learn
     learn: bool = True  # the track descends from the selection: an agreeing check may teach the template
-    exclude: Box | None = None  # acquire: someone the tracker refused (not the target): pick anyone else
+    exclude: Box | None = None  # acquire: someone the tracker refused (not the target): rank them last
     reach_px: float = 0.0
     placed: Box | None = None  # acquire: where the target was last placed (the gate's second centre)
 
@@ -84,6 +84,8 @@ class DetectionAnswer:
 
     `track_distance`: appearance distance of the request's box on that frame to the target's template
     (-1 while nothing is learnt): high when the track sits on background rather than on the target.
+    `others`: an acquisition's next candidates after `target` (at most `MAX_OTHERS`), in the order
+    the tracker should judge them.
     """
 
     request_id: int
