@@ -501,19 +501,17 @@ class TrackRun:
         if self.state != TrackState.TRACKING:
             if self.paused or not self.acquisition.due(now):
                 return
-            box = self.last_box
-            full = self.acquisition.full_frame(box is not None)
-            request = DetectionRequest(0, ACQUIRE, box, self.acquisition.lost_for(now), full,
-                                       reach_px=self.reach(now), placed=self.placed)
+            self._next_id += 1
+            request = DetectionRequest(
+                self._next_id, ACQUIRE, self.last_box, self.acquisition.lost_for(now),
+                self.acquisition.full_frame(self.last_box is not None), self.target_id, self.trusted,
+                exclude=self._refused, reach_px=self.reach(now), placed=self.placed)
         else:
             if not self.verification.due(now):
                 return
-            request = DetectionRequest(0, VERIFY, self.last_box, 0.0, False)
-        self._next_id += 1
-        request = DetectionRequest(self._next_id, request.purpose, request.box, request.lost_s,
-                                   request.full_frame, self.target_id, self.trusted,
-                                   self._refused if request.purpose == ACQUIRE else None, request.reach_px,
-                                   request.placed)
+            self._next_id += 1
+            request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
+                                       learn=self.trusted)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
