@@ -30,6 +30,17 @@ MAX_OTHERS = 2  # an acquisition answer carries the best candidate and up to thi
 PURPOSES = {ACQUIRE: "acquire", VERIFY: "verify"}
 
 
+def _cells(box: Box | None) -> tuple[float, ...]:
+    """A box as four mailbox cells (zeros: none)."""
+    return (0.0,) * 4 if box is None else (box.x, box.y, box.w, box.h)
+
+
+def _box_at(values: np.ndarray, k: int) -> Box | None:
+    """The box in cells k..k+3, if any (boxes have an area)."""
+    x, y, w, h = (float(v) for v in values[k:k + 4])
+    return Box(x, y, w, h) if w > 0 and h > 0 else None
+
+
 @dataclass(frozen=True)
 class DetectionRequest:
     """Tracker -> detector: find the target (acquire) or check the tracked box (verify).
@@ -56,12 +67,10 @@ class DetectionRequest:
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
-        b, e, p = self.box, self.exclude, self.placed
         mailbox.post(
-            [self.request_id, self.purpose, *((b.x, b.y, b.w, b.h) if b else (0,) * 4),
-             self.lost_s, 1.0 if self.full_frame else 0.0, self.target_id, 1.0 if self.learn else 0.0,
-             *((e.x, e.y, e.w, e.h) if e else (0,) * 4), self.reach_px,
-             *((p.x, p.y, p.w, p.h) if p else (0,) * 4)]
+            [self.request_id, self.purpose, *_cells(self.box), self.lost_s, 1.0 if self.full_frame else 0.0,
+             self.target_id, 1.0 if self.learn else 0.0, *_cells(self.exclude), self.reach_px,
+             *_cells(self.placed)]
         )
 
     @classmethod
@@ -71,11 +80,8 @@ class DetectionRequest:
         if got is None or got[0] == 0:
             return None
         v = got[1]
-        box = Box(v[2], v[3], v[4], v[5]) if v[4] > 0 and v[5] > 0 else None  # boxes have an area
-        exclude = Box(v[10], v[11], v[12], v[13]) if v[12] > 0 and v[13] > 0 else None
-        placed = Box(v[15], v[16], v[17], v[18]) if v[17] > 0 and v[18] > 0 else None
-        return cls(int(v[0]), int(v[1]), box, float(v[6]), bool(v[7]), int(v[8]), bool(v[9]), exclude,
-                   float(v[14]), placed)
+        return cls(int(v[0]), int(v[1]), _box_at(v, 2), float(v[6]), bool(v[7]), int(v[8]), bool(v[9]),
+                   _box_at(v, 10), float(v[14]), _box_at(v, 15))
 
 
 @dataclass(frozen=True)
@@ -103,7 +109,6 @@ class DetectionAnswer:
     def post(self, mailbox: Mailbox) -> None:
         """Write into the answer mailbox."""
         t = self.target
-        others = [v for b in self.others[:MAX_OTHERS] for v in (b.x, b.y, b.w, b.h)]
         mailbox.post(
             [
                 self.request_id,
@@ -112,12 +117,12 @@ class DetectionAnswer:
                 self.capture_ts,
                 self.n_detections,
                 1.0 if t else 0.0,
-                *((t.x, t.y, t.w, t.h) if t else (0,) * 4),
+                *_cells(t),
                 self.confidence,
                 self.inference_s,
                 self.track_distance,
                 self.target_distance,
-                *others,
+                *(cell for box in self.others[:MAX_OTHERS] for cell in _cells(box)),
             ]
         )
 
@@ -129,8 +134,7 @@ class DetectionAnswer:
             return None
         v = got[1]
         target = Box(v[6], v[7], v[8], v[9]) if v[5] else None
-        others = tuple(Box(*(float(x) for x in v[k:k + 4])) for k in range(14, 14 + 4 * MAX_OTHERS, 4)
-                       if v[k + 2] > 0 and v[k + 3] > 0)
+        others = tuple(b for b in (_box_at(v, k) for k in range(14, 14 + 4 * MAX_OTHERS, 4)) if b is not None)
         return cls(
             int(v[0]), int(v[1]), int(v[2]), float(v[3]), int(v[4]), target, float(v[10]), float(v[11]),
             float(v[12]), float(v[13]), others,
@@ -312,8 +316,9 @@ def rank_candidates(
     candidates = [d for d in detections if d.class_id in classes]
     if request.exclude is None:
         return _ranked(candidates, request, frame, appearance, gate_growth_per_s)
-    refused = [d for d in candidates if d.box.iou(request.exclude) >= EXCLUDE_IOU]
-    others = [d for d in candidates if all(d is not r for r in refused)]
+    others, refused = [], []
+    for d in candidates:
+        (refused if d.box.iou(request.exclude) >= EXCLUDE_IOU else others).append(d)
     return (_ranked(others, request, frame, appearance, gate_growth_per_s)
             + _ranked(refused, request, frame, appearance, gate_growth_per_s))
 
