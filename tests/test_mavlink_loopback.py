@@ -430,11 +430,17 @@ def test_crash_in_the_loop_still_sends_zero_rates():
         )
         thread.join(3.0)
         assert errors and isinstance(errors[0], ZeroDivisionError)
-        after = [
-            (t, m)
-            for t, m in sim.messages("GIMBAL_MANAGER_SET_PITCHYAW", t_bad)
-            if m.get_srcComponent() == 191
-        ]
+        # The fake autopilot stamps each message on arrival; give its receive thread time to take the last ones.
+        deadline = time.monotonic() + 1.0
+        while True:
+            after = [
+                (t, m)
+                for t, m in sim.messages("GIMBAL_MANAGER_SET_PITCHYAW", t_bad)
+                if m.get_srcComponent() == 191
+            ]
+            if (after and after[-1][1].yaw_rate == 0.0) or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
         assert after and after[-1][1].yaw_rate == 0.0 and after[-1][1].pitch_rate == 0.0
     finally:
         sim.stop()
