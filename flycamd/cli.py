@@ -18,6 +18,7 @@ from flycamd.errors import FlycamError
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("flycamd.commands.run", "run the onboard tracking daemon"),
+    "stop-motion": ("flycamd.commands.stop_motion", "zero rates, release the gimbal (ExecStopPost)"),
     "validate-config": ("flycamd.commands.validate_config", "check a daemon config file"),
     "trackers": ("flycamd.commands.trackers", "list the trackers and whether each is usable here"),
     "models": ("flycamd.commands.models", "list, verify or fetch model files"),

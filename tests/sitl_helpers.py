@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -153,3 +155,34 @@ def check_turns_then_stops_on_sigterm(mon, daemon: Daemon, t_start: float, label
     figure(f"{label} SIGTERM: settled after", settle_time(mon.gimbal(t_term - 0.1), t_term), "s")
     assert after < 0.5, f"the gimbal moved {after:.2f} deg after SIGTERM + 0.1 s"
     no_traceback(daemon)
+
+
+def check_stop_motion_after_the_whole_daemon_is_killed(mon, daemon: Daemon, config: Path, label: str) -> None:
+    """SIGKILL of the supervisor (nothing of the daemon survives it) leaves a rate target running; the
+    unit's ExecStopPost, `flycamd stop-motion` from a fresh process on the same link, stops it and moves
+    the gimbal no more than 0.5 deg from 0.1 s to 1.5 s after it ends; FIGURE lines for the README."""
+    pids = {c["pid"] for c in daemon.health()["children"].values() if c["pid"]}
+    t_kill = time.monotonic()
+    os.kill(daemon.proc.pid, signal.SIGKILL)
+    daemon.proc.wait(5)
+    time.sleep(0.8)
+    left = mon.motion(t_kill + 0.3, t_kill + 0.8)
+    figure(f"{label} SIGKILL daemon: motion 0.3-0.8 s after, nobody left", left, "deg")
+    assert left > 2.0, f"the gimbal was not left turning ({left:.2f} deg)"
+    assert alive(pids) == [], "children outlived the killed supervisor"
+    t_post = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-m", "flycamd", "stop-motion", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    t_done = time.monotonic()
+    assert result.returncode == 0, result.stderr
+    time.sleep(1.5)
+    after = mon.motion(t_done + 0.1, t_done + 1.5)
+    figure(f"{label} stop-motion after the kill: its run time", t_done - t_post, "s")
+    settled = settle_time(mon.gimbal(t_post - 0.1), t_post)
+    figure(f"{label} stop-motion after the kill: stopped after its start", settled, "s")
+    figure(f"{label} stop-motion after the kill: motion 0.1-1.5 s after it", after, "deg")
+    assert after < 0.5, f"still turning {after:.2f} deg after stop-motion"

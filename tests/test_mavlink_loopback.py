@@ -430,7 +430,7 @@ def test_crash_in_the_loop_still_sends_zero_rates():
         )
         thread.join(3.0)
         assert errors and isinstance(errors[0], ZeroDivisionError)
-        # The fake autopilot stamps each message on arrival; give its receive thread time to take the last ones.
+        # The fake autopilot stamps each message on arrival: give its receive thread time for the last ones.
         deadline = time.monotonic() + 1.0
         while True:
             after = [

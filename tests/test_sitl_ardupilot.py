@@ -17,6 +17,7 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_stop_motion_after_the_whole_daemon_is_killed,
     check_turns_then_stops_on_sigterm,
     commands,
     control_pid,
@@ -101,6 +102,19 @@ def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(sitl):
         no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)
+
+
+def test_rate_mode_sigkill_of_the_whole_daemon_is_stopped_by_stop_motion(sitl):
+    """ArduPilot keeps a rate target forever: the unit's ExecStopPost sends the stop."""
+    mon = sitl["monitor"]
+    mon.set_pose(0.0, 0.0)
+    cfg = daemon_config(sitl["tmp"], sitl["scene"], "gimbal_rate", CONN, "ardupilot")
+    daemon = start_daemon(sitl["tmp"], cfg)
+    try:
+        assert mon.wait_for(lambda: (mon.pan_now() or 0.0) > 4.0, 20.0), daemon.log()[-3000:]
+        check_stop_motion_after_the_whole_daemon_is_killed(mon, daemon, cfg, "ardupilot gimbal_rate")
+    finally:
+        stop_daemon(daemon, signal.SIGKILL)
 
 
 def test_angle_mode_sigkill_of_control_then_of_the_whole_daemon_leaves_the_gimbal_still(sitl):

@@ -19,6 +19,7 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_stop_motion_after_the_whole_daemon_is_killed,
     check_turns_then_stops_on_sigterm,
     commands,
     control_pid,
@@ -105,6 +106,19 @@ def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(px4):
         no_traceback(daemon)
     finally:
         stop_daemon(daemon, signal.SIGTERM)
+
+
+def test_rate_mode_sigkill_of_the_whole_daemon_is_stopped_by_stop_motion(px4):
+    """PX4 times a rate target out by itself (~2 s); the unit's ExecStopPost stops it sooner."""
+    mon = px4["monitor"]
+    mon.set_pose(0.0, 0.0, px4=True)
+    cfg = daemon_config(px4["tmp"], px4["scene"], "gimbal_rate", PX4_ONBOARD, "px4")
+    daemon = start_daemon(px4["tmp"], cfg)
+    try:
+        assert mon.wait_for(lambda: (mon.pan_now() or 0.0) > 4.0, 25.0), daemon.log()[-3000:]
+        check_stop_motion_after_the_whole_daemon_is_killed(mon, daemon, cfg, "px4 gimbal_rate")
+    finally:
+        stop_daemon(daemon, signal.SIGKILL)
 
 
 def test_angle_mode_sigkill_of_control_then_of_the_whole_daemon_leaves_the_gimbal_still(px4):

@@ -12,7 +12,9 @@ Fail-safe rules implemented here:
 - the loop beats `progress` at the command rate, so the supervisor's short control freeze timeout
   catches a hung loop.
 What this process cannot cover (SIGKILL, a hang) the relay covers: it sends zero rates when the loop's
-command stream stops while the last command was a motion (see flycamd.mavlink.relay).
+command stream stops while the last command was a motion (see flycamd.mavlink.relay). What the relay
+cannot cover (the whole daemon killed) `stop_motion` covers from a fresh process: systemd runs it after
+every exit of the service (`flycamd stop-motion`, the unit's ExecStopPost).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import queue
 import signal
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 from flycamd.control import metrics
@@ -40,6 +43,8 @@ CONFIGURE_RETRY_S = 1.0
 EXIT_ZERO_REPEATS = 3  # zero-rate commands sent on exit (UDP may drop one)
 STOP_POLL_S = 0.02  # the loop notices a SIGTERM flag within this time even mid-period
 LIMITS_WAIT_S = 3.0  # angle commands wait this long for the mount's limits, then use the configured ones
+STOP_WAIT_S = 3.0  # stop_motion waits this long for the vehicle's HEARTBEAT (ArduPilot, PX4: 1 Hz)
+STOP_RESEND_S = 0.05  # stop_motion repeats its zeros this often until then
 
 TRACKING_FLAGS = {
     ControlState.TRACKING: mavlink.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
@@ -274,6 +279,36 @@ class ControlLoop:
         logger.info("control stopped: zero rates sent, gimbal control released")
 
 
+def stop_motion(control: ControlSettings, mav: MavlinkSettings, wait_s: float = STOP_WAIT_S) -> bool:
+    """From a fresh process, on the vehicle link itself: zero rates, then release gimbal control, as a
+    loop's own exit does. For when nothing of the daemon is left to do it (SIGKILL of the supervisor,
+    the OOM killer, systemd's watchdog).
+
+    The zeros go out at once (on the configured or default ids) and every STOP_RESEND_S until the
+    vehicle's HEARTBEAT arrives (a udpin link can only answer a packet), then again on the vehicle's ids,
+    with the release; not if the gimbal manager reports another controller by then.
+    True when the HEARTBEAT came (the zeros reached a live vehicle link), False when it did not.
+    ConfigError for a connection that cannot be opened."""
+    loop = ControlLoop(control, replace(mav, tlog=""), queue.Queue(), queue.Queue(), threading.Event())
+    link = loop.link
+    link.open()
+    link.start()
+    try:
+        zero, deadline = loop._zero(), time.monotonic() + wait_s
+        up = False
+        while not up and time.monotonic() < deadline:  # udpin: lost until the vehicle's first packet
+            loop._send(zero)
+            up = link.wait_link_up(min(STOP_RESEND_S, max(0.0, deadline - time.monotonic())))
+        if up and link.taken_by_other():
+            logger.info("stop-motion: another controller holds the gimbal: left to it")
+            return True
+        if up:
+            loop.shutdown()  # zeros on the vehicle's own ids, release, STATUSTEXT
+        return up
+    finally:
+        link.close()
+
+
 def _install_sigterm(loop: ControlLoop) -> None:
     """A SIGTERM handler for standalone use (the daemon's child base class installs its own)."""
     if threading.current_thread() is not threading.main_thread():
@@ -305,8 +340,6 @@ def control_main(ctx: Any, cfg: Any, ring_spec: Any, selections: Any, connection
     """Body of the control process under the supervisor (see the module docstring).
 
     `cfg` is the daemon's root config; `connection` the supervisor relay's local endpoint."""
-    from dataclasses import replace
-
     from flycamd.daemon.records import RecordBoard
     from flycamd.daemon.ring import FrameRing
 
