@@ -371,6 +371,51 @@ def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_
     assert s.result.box.iou(tight) > 0.5 and run.verification.framing == 1.0
 
 
+def test_an_agreeing_check_on_a_shorter_detection_inside_the_box_sizes_the_published_box(models_dir) -> None:
+    # The person's legs hidden (a bush, a wave): the detector frames the upper 70 %; the tracker runs on.
+    frames = {k: _with_target(_background(), TARGET) for k in range(1, 16)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
+    run.start(1, frames[1], TARGET)
+    run.finish(1, None)
+    asked_on = {}
+
+    def advance(k: int):  # noqa: ANN202
+        before = len(link.posted)
+        s = step(k)
+        for request in link.posted[before:]:
+            asked_on[request.request_id] = k
+        return s
+
+    def check(k: int, found: Box):  # noqa: ANN202
+        request = link.posted[-1]
+        link.answer = DetectionAnswer(request.request_id, VERIFY, asked_on[request.request_id], now[0], 1,
+                                      found, 0.9, 0.03)
+        return advance(k), run.history[asked_on[request.request_id]][0]
+
+    for k in range(2, 5):
+        advance(k)
+    s, _ = check(5, TARGET)  # framing learnt: about 1
+    assert s.event == "verify:agree" and run.fit is None
+    answered, k = link.posted[-1].request_id, 6
+    while link.posted[-1].request_id == answered:
+        advance(k)
+        k += 1
+    tracker = run.tracker
+    upper = Box(TARGET.x + 2, TARGET.y, TARGET.w - 4, round(TARGET.h * 0.7))  # 20 x 34: ratio ~1.7 < 2
+    s, tracked = check(k, upper)
+    assert s.event == "verify:agree" and run.tracker is tracker  # not re-initialised
+    assert run.fit is not None
+    result = run.process(k + 1, frames[k + 1])
+    raw = result.result.box
+    published = run.finish(k + 1, result.result)
+    assert run.history[k + 1][0] == raw and run.last_box == raw  # the tracker's own box is kept
+    assert published.w / raw.w == pytest.approx(upper.w / tracked.w)
+    assert published.h / raw.h == pytest.approx(upper.h / tracked.h)
+    assert published.iou(upper) > 0.8 and raw.iou(upper) < 0.75
+    run._now_tracking("verify", TARGET)  # any new start publishes the tracker's box again
+    assert run.fit is None
+
+
 def test_a_check_finding_the_track_unlike_and_the_detection_like_the_target_moves_the_track(
         models_dir) -> None:
     background = _background()

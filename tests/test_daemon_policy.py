@@ -16,7 +16,16 @@ from flycamd.daemon.detector import (
     pick_target,
     similar_shape,
 )
-from flycamd.daemon.policy import KEEP, LOSE, REINIT, Acquisition, LossPolicy, TrackCheck, Verification
+from flycamd.daemon.policy import (
+    KEEP,
+    LOSE,
+    REINIT,
+    Acquisition,
+    Fit,
+    LossPolicy,
+    TrackCheck,
+    Verification,
+)
 from flycamd.daemon.settings import DaemonConfig
 
 
@@ -142,6 +151,32 @@ def test_a_box_swollen_around_its_detection_is_reinitialised_on_it() -> None:
     off = Verification(_reinit(swollen_ratio=0.0))
     off.new_track(on_detection=True)
     assert off.judge(inside, 0.9, track, 0.9).event == "verify:agree"
+
+
+def test_an_agreeing_detection_inside_a_larger_track_box_sizes_the_published_box() -> None:
+    v = Verification(_reinit(refit_ratio=1.2, swollen_ratio=2.0, disagree_conf=0.5, verify_iou=0.1))
+    track = Box(100, 100, 40, 100)  # area 4000, centre (120, 150)
+    v.new_track(on_detection=False)
+    assert v.refit(Box(110, 110, 20, 80), 0.9, track) is None  # how the detector frames it: not known yet
+    v.new_track(on_detection=True)  # framing 1
+    shorter = Box(105, 100, 30, 60)  # area 1800, ratio 2.2, wholly inside; centre (120, 130)
+    fit = v.refit(shorter, 0.9, track)
+    assert fit == Fit(0.0, -0.2, 0.75, 0.6)  # 20 px up of 100; 30 / 40 wide, 60 / 100 tall
+    # on a later tracker box 80 x 50 at centre (200, 100): 60 x 30 with its centre 10 px up, at (200, 90)
+    published = fit.apply(Box(160, 75, 80, 50))
+    assert (published.x, published.y, published.w, published.h) == pytest.approx((170, 75, 60, 30))
+    assert v.refit(Box(102, 102, 36, 100), 0.9, track) is None  # ratio 4000 / 3600 = 1.11 < 1.2
+    assert v.refit(shorter, 0.3, track) is None  # too unsure a detection
+    assert v.refit(Box(125, 100, 30, 60), 0.9, track) is None  # 15 x 60 of 30 x 60 inside: not inside
+    v.framing = 2.0  # a selection framed twice as wide as the detector frames the person
+    assert v.refit(shorter, 0.9, track) is None  # 2.2 < 1.2 x 2
+    loose = Box(110, 110, 20, 40)  # ratio 5 > 2.4: sized as the selection frames it, sqrt(2) larger
+    fit = v.refit(loose, 0.9, track)
+    assert fit.sw == pytest.approx(2**0.5 * 20 / 40) and fit.sh == pytest.approx(2**0.5 * 40 / 100)
+    assert (fit.dx, fit.dy) == (0.0, -0.2)
+    off = Verification(_reinit(refit_ratio=0.0))
+    off.new_track(on_detection=True)
+    assert off.refit(shorter, 0.9, track) is None
 
 
 def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector_has_seen() -> None:

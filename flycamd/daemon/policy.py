@@ -117,6 +117,22 @@ class Verdict:
     event: str = ""  # e.g. 'verify:agree', 'verify:miss', 'verify:disagree', 'verify:lookalike'
 
 
+@dataclass(frozen=True)
+class Fit:
+    """The published box relative to the tracker's: centre offset (in the tracker box's width and
+    height) and size ratios."""
+
+    dx: float
+    dy: float
+    sw: float
+    sh: float
+
+    def apply(self, box: Box) -> Box:
+        """The published box for the tracker's `box`."""
+        cx, cy = box.centre()
+        return Box.from_centre(cx + self.dx * box.w, cy + self.dy * box.h, box.w * self.sw, box.h * self.sh)
+
+
 class Verification:
     """Periodic detector checks of a track and their meaning (module doc).
 
@@ -151,6 +167,22 @@ class Verification:
             return False
         inside = target.intersection(tracked) >= INSIDE * target.area
         return inside and tracked.area >= self.s.swollen_ratio * max(1.0, self.framing) * target.area
+
+    def refit(self, target: Box, target_conf: float, tracked: Box) -> Fit | None:
+        """After an agreeing check: how the published box sits on the tracker's, when the detection lies
+        inside a track box of `refit_ratio` times its area (and the least ratio seen); None: as it is.
+
+        The tracker's box has grown around its target (a person partly hidden, clutter beside them)
+        less than a re-initialisation needs (`swollen_ratio`)."""
+        if self.s.refit_ratio <= 0 or self.framing is None or target_conf < self.s.disagree_conf:
+            return None
+        scale = max(1.0, self.framing)
+        inside = target.intersection(tracked) >= INSIDE * target.area
+        if not inside or tracked.area < self.s.refit_ratio * scale * target.area:
+            return None
+        (tx, ty), (cx, cy), k = tracked.centre(), target.centre(), math.sqrt(scale)
+        return Fit((cx - tx) / tracked.w, (cy - ty) / tracked.h,
+                   min(1.0, k * target.w / tracked.w), min(1.0, k * target.h / tracked.h))
 
     def new_target(self) -> None:
         """A new target was selected: what the detector saw of the old one no longer counts."""

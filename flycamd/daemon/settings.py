@@ -150,6 +150,15 @@ class ReinitSettings:
     verify_iou: float = opt(
         0.1, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
     )
+    refit_ratio: float = opt(
+        1.2,
+        "a confident agreeing detection lying inside the track's box, whose area is at least this many times "
+        "the detection's (and than the least ratio on this track's checks), sizes the published box until "
+        "the next check: the box takes the detection's size and place relative to the tracker's, which "
+        "itself runs on unchanged (0: never)",
+        min=0.0,
+        max=100.0,
+    )
     swollen_ratio: float = opt(
         2.0,
         "a confident detection lying inside the track's box, whose area is at least this many times the "

@@ -39,6 +39,7 @@ from flycamd.daemon.policy import (
     LOSE,
     REINIT,
     Acquisition,
+    Fit,
     LossPolicy,
     PatchTemplate,
     TrackCheck,
@@ -150,6 +151,7 @@ class TrackRun:
         self.motion: deque[tuple[float, float, float]] = deque()  # (time, centre x, y) of published boxes
         self.confirmed_ts: float | None = None  # when the target was last placed (init, agreeing check)
         self.placed: Box | None = None  # where: the initial box, or the agreeing check's detection
+        self.fit: Fit | None = None  # the published box on the tracker's, from the last agreeing check
         self.pending: tuple[int, int, float] | None = None  # (request id, purpose, sent at)
         self.pending_selection: tuple | None = None
         self.last_index = 0
@@ -343,7 +345,7 @@ class TrackRun:
             self.trusted = False
         self.ever_tracked = True
         self.hidden, self._like_run, self._refused = None, 0, None
-        self.confirmed_ts, self.placed = self.clock(), box
+        self.confirmed_ts, self.placed, self.fit = self.clock(), box, None
         if reason in NEW_TARGET_REASONS:
             self.motion.clear()
             self._edge_ts = None
@@ -435,6 +437,7 @@ class TrackRun:
             self.patches.learn(checked, tracked, track_d)
         if verdict.event == "verify:agree":
             self.confirmed_ts, self.placed = answer.capture_ts, answer.target
+            self.fit = self.verification.refit(answer.target, answer.confidence, tracked)
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
         if verdict.action == LOSE:
@@ -534,7 +537,7 @@ class TrackRun:
         while len(self.history) > HISTORY_FRAMES:
             self.history.popitem(last=False)
         self._maybe_request()
-        return box
+        return box if box is None or self.fit is None else self.fit.apply(box)
 
     def _leaving(self) -> bool:
         """A published box touched the frame's edge within the last `MOTION_WINDOW_S`: the target is
