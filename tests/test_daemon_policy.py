@@ -168,6 +168,9 @@ def test_an_agreeing_detection_inside_a_larger_track_box_sizes_the_published_box
     assert v.refit(Box(102, 102, 36, 100), 0.9, track) is None  # ratio 4000 / 3600 = 1.11 < 1.2
     assert v.refit(shorter, 0.3, track) is None  # too unsure a detection
     assert v.refit(Box(125, 100, 30, 60), 0.9, track) is None  # 15 x 60 of 30 x 60 inside: not inside
+    # wholly inside but in the box's upper-left corner, centre (110, 120): 0.3 of the height up, beyond
+    # 0.25: someone beside the target in a swollen box, not the target framed tighter
+    assert v.refit(Box(100, 100, 20, 40), 0.9, track) is None
     v.framing = 2.0  # a selection framed twice as wide as the detector frames the person
     assert v.refit(shorter, 0.9, track) is None  # 2.2 < 1.2 x 2
     loose = Box(110, 110, 20, 40)  # ratio 5 > 2.4: sized as the selection frames it, sqrt(2) larger

@@ -29,6 +29,7 @@ logger = logging.getLogger(__name__)
 
 KEEP, REINIT, LOSE = "keep", "reinit", "lose"
 INSIDE = 0.8  # a detection with this fraction of its area inside the track's box lies inside it
+MAX_FIT_OFFSET = 0.25  # a detection sizes the published box only this near (in box sizes) its centre
 
 
 @dataclass(frozen=True)
@@ -181,8 +182,10 @@ class Verification:
         if not inside or tracked.area < self.s.refit_ratio * scale * target.area:
             return None
         (tx, ty), (cx, cy), k = tracked.centre(), target.centre(), math.sqrt(scale)
-        return Fit((cx - tx) / tracked.w, (cy - ty) / tracked.h,
-                   min(1.0, k * target.w / tracked.w), min(1.0, k * target.h / tracked.h))
+        dx, dy = (cx - tx) / tracked.w, (cy - ty) / tracked.h
+        if max(abs(dx), abs(dy)) > MAX_FIT_OFFSET:
+            return None  # off the box's middle: someone beside the target (a passer-by), not the target
+        return Fit(dx, dy, min(1.0, k * target.w / tracked.w), min(1.0, k * target.h / tracked.h))
 
     def new_target(self) -> None:
         """A new target was selected: what the detector saw of the old one no longer counts."""
