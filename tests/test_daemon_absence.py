@@ -377,6 +377,9 @@ def test_an_agreeing_check_on_a_shorter_detection_inside_the_box_sizes_the_publi
     run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
     run.start(1, frames[1], TARGET)
     run.finish(1, None)
+    assert run.verification.start_area == TARGET.area
+    # NanoTrack's box settles 2 px narrower on this figure: as if it had started no larger than that
+    run.verification.start_area = 0.0
     asked_on = {}
 
     def advance(k: int):  # noqa: ANN202

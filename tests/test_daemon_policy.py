@@ -171,6 +171,12 @@ def test_an_agreeing_detection_inside_a_larger_track_box_sizes_the_published_box
     # wholly inside but in the box's upper-left corner, centre (110, 120): 0.3 of the height up, beyond
     # 0.25: someone beside the target in a swollen box, not the target framed tighter
     assert v.refit(Box(100, 100, 20, 40), 0.9, track) is None
+    v.new_track(on_detection=True, area=4400)  # started on a larger box: shrunk since, not grown around
+    assert v.refit(shorter, 0.9, track) is None
+    v.new_track(on_detection=True, area=4000)  # no larger than the start is enough
+    assert v.refit(shorter, 0.9, track) == Fit(0.0, -0.2, 0.75, 0.6)
+    # beside the box's middle by 0.125 of its width (5 px): a part of someone else, not the target
+    assert v.refit(Box(110, 100, 30, 60), 0.9, track) is None
     v.framing = 2.0  # a selection framed twice as wide as the detector frames the person
     assert v.refit(shorter, 0.9, track) is None  # 2.2 < 1.2 x 2
     loose = Box(110, 110, 20, 40)  # ratio 5 > 2.4: sized as the selection frames it, sqrt(2) larger

@@ -29,7 +29,9 @@ logger = logging.getLogger(__name__)
 
 KEEP, REINIT, LOSE = "keep", "reinit", "lose"
 INSIDE = 0.8  # a detection with this fraction of its area inside the track's box lies inside it
-MAX_FIT_OFFSET = 0.25  # a detection sizes the published box only this near (in box sizes) its centre
+# A detection sizes the published box only this near its centre (in box widths / heights): a person's
+# lower body hidden (a bush, a wave) moves the middle of what is seen up, not sideways.
+MAX_FIT_SIDEWAYS, MAX_FIT_OFFSET = 0.1, 0.25
 
 
 @dataclass(frozen=True)
@@ -157,10 +159,13 @@ class Verification:
         # The least area ratio track / detection over this track's agreeing checks: how the detector
         # frames this target against the tracker's box (None: no check yet on a person's selection).
         self.framing: float | None = None
+        self.start_area = 0.0  # of the box this track started on
 
-    def new_track(self, on_detection: bool) -> None:
-        """A track starts: on a detection's box (the detector's framing, ratio 1) or on a person's."""
+    def new_track(self, on_detection: bool, area: float = 0.0) -> None:
+        """A track starts: on a detection's box (the detector's framing, ratio 1) or on a person's, of
+        `area` px^2."""
         self.framing = 1.0 if on_detection else None
+        self.start_area = area
 
     def _swollen(self, target: Box, target_conf: float, tracked: Box) -> bool:
         """`target` lies inside `tracked`, whose area is `swollen_ratio` times the least ratio seen."""
@@ -171,7 +176,8 @@ class Verification:
 
     def refit(self, target: Box, target_conf: float, tracked: Box) -> Fit | None:
         """After an agreeing check: how the published box sits on the tracker's, when the detection lies
-        inside a track box of `refit_ratio` times its area (and the least ratio seen); None: as it is.
+        inside a track box of `refit_ratio` times its area (and the least ratio seen), and no smaller
+        than the box the track started on; None: as it is.
 
         The tracker's box has grown around its target (a person partly hidden, clutter beside them)
         less than a re-initialisation needs (`swollen_ratio`)."""
@@ -179,11 +185,11 @@ class Verification:
             return None
         scale = max(1.0, self.framing)
         inside = target.intersection(tracked) >= INSIDE * target.area
-        if not inside or tracked.area < self.s.refit_ratio * scale * target.area:
-            return None
+        if not inside or tracked.area < max(self.s.refit_ratio * scale * target.area, self.start_area):
+            return None  # not larger than the detection, or shrunk since the start: not grown around it
         (tx, ty), (cx, cy), k = tracked.centre(), target.centre(), math.sqrt(scale)
         dx, dy = (cx - tx) / tracked.w, (cy - ty) / tracked.h
-        if max(abs(dx), abs(dy)) > MAX_FIT_OFFSET:
+        if abs(dx) > MAX_FIT_SIDEWAYS or abs(dy) > MAX_FIT_OFFSET:
             return None  # off the box's middle: someone beside the target (a passer-by), not the target
         return Fit(dx, dy, min(1.0, k * target.w / tracked.w), min(1.0, k * target.h / tracked.h))
 

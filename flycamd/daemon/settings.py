@@ -153,7 +153,8 @@ class ReinitSettings:
     refit_ratio: float = opt(
         1.2,
         "a confident agreeing detection lying inside the track's box, whose area is at least this many times "
-        "the detection's (and than the least ratio on this track's checks), sizes the published box until "
+        "the detection's (and than the least ratio on this track's checks), near its middle, and no smaller "
+        "than the box the track started on, sizes the published box until "
         "the next check: the box takes the detection's size and place relative to the tracker's, which "
         "itself runs on unchanged (0: never)",
         min=0.0,

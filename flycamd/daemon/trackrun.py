@@ -351,7 +351,7 @@ class TrackRun:
             self._edge_ts = None
         self.loss.reset()
         self.verification.reset(self.clock())
-        self.verification.new_track(on_detection=reason in DETECTION_REASONS)
+        self.verification.new_track(on_detection=reason in DETECTION_REASONS, area=box.area)
         self.pending = None
         self._set_state(TrackState.TRACKING, f"init:{reason}")
 
