@@ -415,7 +415,11 @@ def test_an_agreeing_check_on_a_shorter_detection_inside_the_box_sizes_the_publi
     assert published.w / raw.w == pytest.approx(upper.w / tracked.w)
     assert published.h / raw.h == pytest.approx(upper.h / tracked.h)
     assert published.iou(upper) > 0.8 and raw.iou(upper) < 0.75
-    run._now_tracking("verify", TARGET)  # any new start publishes the tracker's box again
+    fit = run.fit
+    run._hide()  # a confirmed absence (the target gone): the tracker's box again once it is back
+    assert run.fit is None and run.state == TrackState.LOST
+    run.fit = fit
+    run._now_tracking("verify", TARGET)  # and after any new start
     assert run.fit is None
 
 

@@ -120,6 +120,11 @@ class Verdict:
     event: str = ""  # e.g. 'verify:agree', 'verify:miss', 'verify:disagree', 'verify:lookalike'
 
 
+def _inside(target: Box, tracked: Box) -> bool:
+    """`target` lies inside `tracked` (`INSIDE` of its area)."""
+    return target.intersection(tracked) >= INSIDE * target.area
+
+
 @dataclass(frozen=True)
 class Fit:
     """The published box relative to the tracker's: centre offset (in the tracker box's width and
@@ -171,8 +176,8 @@ class Verification:
         """`target` lies inside `tracked`, whose area is `swollen_ratio` times the least ratio seen."""
         if self.s.swollen_ratio <= 0 or self.framing is None or target_conf < self.s.disagree_conf:
             return False
-        inside = target.intersection(tracked) >= INSIDE * target.area
-        return inside and tracked.area >= self.s.swollen_ratio * max(1.0, self.framing) * target.area
+        threshold = self.s.swollen_ratio * max(1.0, self.framing) * target.area
+        return _inside(target, tracked) and tracked.area >= threshold
 
     def refit(self, target: Box, target_conf: float, tracked: Box) -> Fit | None:
         """After an agreeing check: how the published box sits on the tracker's, when the detection lies
@@ -184,8 +189,8 @@ class Verification:
         if self.s.refit_ratio <= 0 or self.framing is None or target_conf < self.s.disagree_conf:
             return None
         scale = max(1.0, self.framing)
-        inside = target.intersection(tracked) >= INSIDE * target.area
-        if not inside or tracked.area < max(self.s.refit_ratio * scale * target.area, self.start_area):
+        least = max(self.s.refit_ratio * scale * target.area, self.start_area)
+        if not _inside(target, tracked) or tracked.area < least:
             return None  # not larger than the detection, or shrunk since the start: not grown around it
         (tx, ty), (cx, cy), k = tracked.centre(), target.centre(), math.sqrt(scale)
         dx, dy = (cx - tx) / tracked.w, (cy - ty) / tracked.h

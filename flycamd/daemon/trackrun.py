@@ -565,6 +565,8 @@ class TrackRun:
             self._event = event
         if state != self.state:
             logger.info("state %s -> %s at frame %d", self.state, state, self.last_index)
+        if state != TrackState.TRACKING:
+            self.fit = None  # a track that failed, or a target gone, is sized by its tracker again
         self.state = state
         if self.on_state is not None:
             self.on_state(state)
