@@ -156,3 +156,10 @@ def test_the_unit_runs_it_after_every_exit_on_the_daemon_config():
     post_argv = shlex.split(post[1:])
     assert post_argv[0] == start[0] and post_argv[1] == "stop-motion"
     assert post_argv[post_argv.index("--config") + 1] == start[start.index("--config") + 1]
+
+
+def test_a_bad_wait_is_one_line_and_non_zero(tmp_path):
+    result = _stop_motion(_config(tmp_path, "udpout:127.0.0.1:9"), "--wait", "-1")
+    assert result.returncode == 2
+    expected = "flycamd stop-motion: error: --wait -1: expected 0 to 60 seconds"
+    assert result.stderr.strip().splitlines() == [expected]

@@ -26,6 +26,8 @@ def main(args: argparse.Namespace) -> int:
     from flycamd.control.process import STOP_WAIT_S, stop_motion
     from flycamd.daemon.settings import DaemonConfig
 
+    if args.wait is not None and not 0.0 <= args.wait <= 60.0:
+        raise FlycamError(f"--wait {args.wait:g}: expected 0 to 60 seconds")
     cfg = load_file(DaemonConfig, args.config)
     if not cfg.control.enabled:
         print(f"{args.config}: control.enabled is false: nothing to stop")
