@@ -333,12 +333,9 @@ def test_a_search_takes_the_first_candidate_the_template_does_not_find_far_from_
         assert link.posted[-1].purpose == ACQUIRE and link.posted[-1].exclude == elsewhere
 
 
-def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_on_it(models_dir) -> None:
-    frames = {k: _with_target(_background(), TARGET) for k in range(1, 12)}
-    run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
-    run.start(1, frames[1], TARGET)  # a person's selection: the detector's framing is learnt at a check
-    run.finish(1, None)
-    assert run.verification.framing is None
+def _checks(run, link, step, now):  # noqa: ANN001, ANN202
+    """advance(k): step frame k, noting the frame each request was posted on; check(k, found): the last
+    request (a check) answered with `found`, then frame k: (its step, the tracked box it checked)."""
     asked_on = {}  # request id -> the frame it was posted on
 
     def advance(k: int):  # noqa: ANN202
@@ -348,12 +345,23 @@ def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_
             asked_on[request.request_id] = k
         return s
 
-    def check(k: int, found: Box):  # noqa: ANN202 - the last request answered with `found`, then frame k
+    def check(k: int, found: Box):  # noqa: ANN202
         request = link.posted[-1]
         assert request.purpose == VERIFY
         link.answer = DetectionAnswer(request.request_id, VERIFY, asked_on[request.request_id], now[0], 1,
                                       found, 0.9, 0.03)
         return advance(k), run.history[asked_on[request.request_id]][0]
+
+    return advance, check
+
+
+def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_on_it(models_dir) -> None:
+    frames = {k: _with_target(_background(), TARGET) for k in range(1, 12)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
+    run.start(1, frames[1], TARGET)  # a person's selection: the detector's framing is learnt at a check
+    run.finish(1, None)
+    assert run.verification.framing is None
+    advance, check = _checks(run, link, step, now)
 
     for k in range(2, 5):
         advance(k)
@@ -380,20 +388,7 @@ def test_an_agreeing_check_on_a_shorter_detection_inside_the_box_sizes_the_publi
     assert run.verification.start_area == TARGET.area
     # NanoTrack's box settles 2 px narrower on this figure: as if it had started no larger than that
     run.verification.start_area = 0.0
-    asked_on = {}
-
-    def advance(k: int):  # noqa: ANN202
-        before = len(link.posted)
-        s = step(k)
-        for request in link.posted[before:]:
-            asked_on[request.request_id] = k
-        return s
-
-    def check(k: int, found: Box):  # noqa: ANN202
-        request = link.posted[-1]
-        link.answer = DetectionAnswer(request.request_id, VERIFY, asked_on[request.request_id], now[0], 1,
-                                      found, 0.9, 0.03)
-        return advance(k), run.history[asked_on[request.request_id]][0]
+    advance, check = _checks(run, link, step, now)
 
     for k in range(2, 5):
         advance(k)
