@@ -133,7 +133,7 @@ class DetectionAnswer:
         if got is None or got[0] == 0:
             return None
         v = got[1]
-        target = Box(v[6], v[7], v[8], v[9]) if v[5] else None
+        target = _box_at(v, 6) if v[5] else None
         others = tuple(b for b in (_box_at(v, k) for k in range(14, 14 + 4 * MAX_OTHERS, 4)) if b is not None)
         return cls(
             int(v[0]), int(v[1]), int(v[2]), float(v[3]), int(v[4]), target, float(v[10]), float(v[11]),
