@@ -132,7 +132,7 @@ def reopen_clip(info: Mapping[str, Any]) -> Any | None:
         else:
             from benchmark.datasets import open_clip
 
-            clip = open_clip(info["path"])
+            clip = open_clip(info["path"], mot_object_id=info.get("object_id"))
         if clip.content_hash() != info["content_hash"]:
             logger.warning("%s: the clip changed since the benchmark; no timelines for it", info["path"])
             return None

@@ -116,7 +116,8 @@ def metadata(config: BenchmarkConfig, result: BenchmarkResult, clips: Sequence[A
         "runs_per_job": config.runs,
         "clips": [{"name": job_clip.name, "path": job_clip.path, "fmt": job_clip.fmt,
                    "width": job_clip.width, "height": job_clip.height, "n_frames": len(job_clip.ground_truth),
-                   "content_hash": job_clip.content_hash, "tags": dict(job_clip.tags)}
+                   "content_hash": job_clip.content_hash, "tags": dict(job_clip.tags),
+                   **({} if job_clip.object_id is None else {"object_id": job_clip.object_id})}
                   for job_clip in _unique_clips(result.jobs)],
         "definitions": metrics.describe(config.t_iou, config.t_dist),
         "trajectory_format": TRAJECTORY_FORMAT,

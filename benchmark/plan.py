@@ -116,6 +116,7 @@ class ClipInfo:
     content_hash: str
     ground_truth: tuple[GroundTruthFrame, ...]
     tags: tuple[tuple[str, str], ...] = ()
+    object_id: int | None = None  # the MOT object followed (None: not a MOT clip)
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,8 @@ def clip_infos(clips: Sequence[Any]) -> list[ClipInfo]:
     """Picklable descriptions of the clips, with unique names."""
     names = unique_names([c.name for c in clips])
     return [ClipInfo(i, name, c.fmt, str(c.path), c.width, c.height, float(c.fps), c.content_hash(),
-                     tuple(c.ground_truth), tuple(sorted((str(k), str(v)) for k, v in c.tags.items())))
+                     tuple(c.ground_truth), tuple(sorted((str(k), str(v)) for k, v in c.tags.items())),
+                     c.object_id)
             for i, (c, name) in enumerate(zip(clips, names, strict=True))]
 
 

@@ -148,3 +148,32 @@ def test_report_in_headless_chromium_offline(report, tmp_path):
             assert names == sorted(names) and set(names) == {"kcf", "mosse"}
         finally:
             browser.close()
+
+
+def test_report_reopens_a_mot_clip_on_the_object_the_suite_chose(tmp_path):
+    """A MOT clip is reopened following the same object id: its timeline and worst span are drawn."""
+    seq = tmp_path / "MOT-seq"
+    (seq / "img1").mkdir(parents=True)
+    rows = []
+    for k in range(1, 13):
+        frame = np.full((120, 160, 3), 40, np.uint8)
+        if k < 12:  # object 2 moves right, then leaves
+            cv2.rectangle(frame, (10 + 3 * k, 30), (30 + 3 * k, 60), (0, 200, 255), -1)
+            rows.append(f"{k},2,{11 + 3 * k},31,21,31,1,1,1.0")
+        cv2.imwrite(str(seq / "img1" / f"{k:06d}.png"), frame)
+        rows.append(f"{k},1,101,71,20,20,1,1,1.0")  # object 1, in every frame: what a MOT clip follows
+    (seq / "gt").mkdir()
+    (seq / "gt" / "gt.txt").write_text("\n".join(rows) + "\n")
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(f"clips:\n  - path: {seq}\n    object_id: 2\n")
+    out = tmp_path / "out"
+    run = subprocess.run([sys.executable, "-m", "flycamd", "benchmark", str(suite), "--trackers", "kcf",
+                          "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    proc = subprocess.run([sys.executable, "-m", "flycamd", "report", str(out)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "changed since the benchmark" not in proc.stderr  # object 1 (the default) would hash apart
+    page = (out / "report.html").read_text()
+    assert page.count('aria-label="IoU timeline"') == 1
+    assert '"object_id": 2' in (out / "results.json").read_text()

@@ -54,6 +54,7 @@ class Clip:
     images: tuple[Path, ...] = ()  # the frame images in order, for image-folder clips
     gt_files: tuple[Path, ...] = ()  # the annotation files (part of the content hash)
     hash_salt: str = ""  # what else selects the ground truth (e.g. the MOT object id)
+    object_id: int | None = None  # the MOT object followed: reopening the clip needs it
     # The ground-truth file that claims one row per frame of `video`, while the video's frames have not
     # been counted yet: decoding then checks the claim (`check_row_count`'s error) instead of opening.
     count_from_gt: Path | None = None

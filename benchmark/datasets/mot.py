@@ -87,4 +87,5 @@ def read(path: Path, folder: Path, object_id: int | None) -> Clip:
         visibility = Visibility.OCCLUDED if row.visibility == 0 else Visibility.VISIBLE
         gt[row.frame - 1] = gt_frame(row.box, width, height, row.where, visibility)
     return Clip(name=folder.name, path=path, fmt="mot", ground_truth=gt, width=width, height=height,
-                fps=_fps(folder), images=images, gt_files=(gt_file,), hash_salt=f"object_id={object_id}")
+                fps=_fps(folder), images=images, gt_files=(gt_file,), hash_salt=f"object_id={object_id}",
+                object_id=object_id)
