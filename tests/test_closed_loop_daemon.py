@@ -140,3 +140,21 @@ def test_daemon_closed_loop_on_a_real_clip(data_dir, capsys):
             break
     assert result.frames > 100
     assert result.inside_fraction >= 0.95
+
+
+def test_daemon_policy_keeps_the_person_in_view_through_occlusions(data_dir, models_dir, capsys):
+    """group3: the customer walks under trees twice, beside look-alikes. With the tracker alone the gimbal
+    follows NanoTrack's drift (48-56 % of frames inside the view, README); the daemon's default policy
+    (YOLOX checks, absence, re-acquisition) keeps the customer in view."""
+    seq = data_dir / "uav123" / "group3_2_f523-782"
+    if not seq.is_dir():
+        pytest.skip(f"{seq} not found")
+    for attempt in range(2):  # real time on a shared machine, as above
+        result = run_closed_loop_demo(mode="gimbal_angle", clip=seq, clip_fps=10.0, tracker="auto",
+                                      use_daemon=True, policy=True, max_s=26.0 + 20.0, echo=False)
+        with capsys.disabled():
+            print(f"\n(daemon policy, run {attempt + 1}) " + result.summary())
+        if result.frames > 300 and result.inside_fraction >= 0.9:
+            break
+    assert result.frames > 300
+    assert result.inside_fraction >= 0.9

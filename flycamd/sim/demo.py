@@ -177,6 +177,7 @@ def run_closed_loop_demo(
     start_centred: bool | None = None,
     echo: bool = True,
     daemon_args: Sequence[str] = (),
+    policy: bool = False,
 ) -> CentringResult:
     """Close the loop on a clip (default: the synthetic scene) and measure the centring error.
 
@@ -186,6 +187,8 @@ def run_closed_loop_demo(
     `start_centred` points the gimbal at the target at the start (default: only for the synthetic scene,
     whose target starts off-centre); otherwise the gimbal starts at 0/0 and must first pull it in.
     `daemon_args` are extra `flycamd run` options (e.g. --track-log, --record) when `use_daemon`.
+    `policy` (with `use_daemon`): the daemon's own detector and re-initialisation policy, as configured
+    by default (checks, absence, re-acquisition); otherwise the tracker alone follows the selection.
     """
     if clip is None:
         from flycamd.sim.world import SimWorld
@@ -232,6 +235,7 @@ def run_closed_loop_demo(
                 max_s,
                 (pitch0, yaw0),
                 daemon_args,
+                policy,
             )
         else:
             camera = VirtualCamera(
@@ -269,6 +273,32 @@ def _to_view(box: Box, camera: VirtualCamera, pitch: float, yaw: float) -> Box:
     return Box(box.x - x0, box.y - y0, box.w, box.h)
 
 
+def demo_config(
+    spec: str,
+    tracker: str,
+    initial_box: list[float],
+    control: ControlSettings,
+    mav: MavlinkSettings,
+    hfov_deg: float,
+    policy: bool = False,
+) -> dict[str, Any]:
+    """The `flycamd run` config of a closed-loop run: the virtual camera `spec`, the target selected at
+    `initial_box` (normalised x, y, w, h, as a ground station gives it), control on.
+
+    Without `policy` the detector neither acquires nor checks: the tracker alone follows the selection;
+    with it, the daemon's defaults decide (checks, absence, re-acquisition)."""
+    cfg: dict[str, Any] = {
+        "source": {"spec": spec},
+        "tracker": {"name": tracker, "initial_box": initial_box},
+        "control": {"enabled": True, "mode": control.mode, "camera": {"hfov_deg": hfov_deg}},
+        "mavlink": {"connection": mav.connection, "profile": mav.profile},
+        "metrics": {"port": 0},
+    }
+    if not policy:
+        cfg["reinit"] = {"auto_acquire": False, "verify_interval_s": 0.0}
+    return cfg
+
+
 def _run_daemon(
     path: str,
     cam_port: int,
@@ -284,8 +314,10 @@ def _run_daemon(
     max_s: float,
     pointing0: tuple[float, float],
     daemon_args: Sequence[str] = (),
+    policy: bool = False,
 ) -> list[tuple]:
-    """Run `flycamd run` with a virtualcam source and control enabled; the camera log it wrote."""
+    """Run `flycamd run` with a virtualcam source and control enabled (`demo_config`); the camera log it
+    wrote."""
     import yaml
 
     with tempfile.TemporaryDirectory(prefix="flycamd-demo-") as tmp:
@@ -303,16 +335,7 @@ def _run_daemon(
             box = _to_view(first_gt, cam, *pointing0)
             cam.close()
         rel = [box.x / view[0], box.y / view[1], box.w / view[0], box.h / view[1]]
-        cfg = {
-            "source": {"spec": spec},
-            "tracker": {"name": tracker, "initial_box": rel},
-            # The target is given (like a ground-station selection); the HOG people detector is not
-            # made for small people seen from a drone, so it neither acquires nor verifies here.
-            "reinit": {"auto_acquire": False, "verify_interval_s": 0.0},
-            "control": {"enabled": True, "mode": control.mode, "camera": {"hfov_deg": hfov_deg}},
-            "mavlink": {"connection": mav.connection, "profile": mav.profile},
-            "metrics": {"port": 0},
-        }
+        cfg = demo_config(spec, tracker, rel, control, mav, hfov_deg, policy)
         cfg_path = Path(tmp) / "demo.yaml"
         cfg_path.write_text(yaml.safe_dump(cfg))
         cmd = [sys.executable, "-m", "flycamd", "run", "--config", str(cfg_path), *daemon_args]
@@ -349,7 +372,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--clip", help="OTB-style sequence folder (img/ + groundtruth_rect.txt); default: synthetic"
     )
-    parser.add_argument("--tracker", default=None, help="tracker name (default: kcf, csrt for a clip)")
+    parser.add_argument(
+        "--tracker", default=None, help="tracker name (default: kcf, csrt for a clip, auto with --policy)"
+    )
+    parser.add_argument(
+        "--policy",
+        action="store_true",
+        help="the daemon's detector and re-initialisation policy, as configured by default (not with "
+        "--in-process); without it the tracker alone follows the selection",
+    )
     parser.add_argument("--profile", default="ardupilot", choices=("ardupilot", "px4"))
     parser.add_argument("--clip-fps", type=float, default=None, help="world speed in clip frames per second")
     parser.add_argument(
@@ -357,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    tracker = args.tracker or ("csrt" if args.clip else "kcf")
+    if args.policy and args.in_process:
+        parser.error("--policy needs the daemon (not --in-process)")
+    tracker = args.tracker or ("auto" if args.policy else "csrt" if args.clip else "kcf")
     run_closed_loop_demo(
         mode=args.mode,
         clip=args.clip,
@@ -365,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         profile=args.profile,
         clip_fps=args.clip_fps,
         use_daemon=not args.in_process,
+        policy=args.policy,
     )
     return 0
 

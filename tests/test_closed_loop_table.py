@@ -1,0 +1,69 @@
+"""`python -m benchmark.closed_loop`: which clips it plays, the daemon config of each run, the table."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import yaml
+
+from benchmark.closed_loop import LoopRow, closed_loop_clips, format_table
+from flycamd.control.settings import ControlSettings, MavlinkSettings
+from flycamd.sim.demo import CentringResult, demo_config
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _result(inside: float, mean_deg: float, p95_deg: float) -> CentringResult:
+    return CentringResult("gimbal_angle", 100, inside, 0.0, 0.0, mean_deg, p95_deg)
+
+
+def test_table_by_hand():
+    rows = [LoopRow("a", "gimbal_angle", _result(0.5, 1.0, 2.0), _result(1.0, 0.5, 1.25)),
+            LoopRow("b", "gimbal_rate", _result(0.25, 3.0, 9.5), _result(0.75, 1.5, 4.0))]
+    assert format_table(rows, "nano") == (
+        "| clip | mode | nano alone: inside | error mean / p95 (deg) "
+        "| policy: inside | error mean / p95 (deg) |\n"
+        "|---|---|---:|---:|---:|---:|\n"
+        "| a | gimbal_angle | 50.0 % | 1.00 / 2.00 | 100.0 % | 0.50 / 1.25 |\n"
+        "| b | gimbal_rate | 25.0 % | 3.00 / 9.50 | 75.0 % | 1.50 / 4.00 |\n"
+        "| **mean** | | 37.5 % | | 87.5 % | |\n"  # (0.5 + 0.25) / 2, (1.0 + 0.75) / 2
+    )
+
+
+def test_only_otb_layout_clips_are_played(tmp_path, capsys):
+    otb = tmp_path / "otb"
+    (otb / "img").mkdir(parents=True)
+    (otb / "groundtruth_rect.txt").write_text("1,1,5,5\n")
+    tld = tmp_path / "tld"
+    tld.mkdir()
+    clips = [SimpleNamespace(name="otb", path=otb), SimpleNamespace(name="tld", path=tld)]
+    assert [c.name for c in closed_loop_clips(clips)] == ["otb"]
+    assert "tld: not in the OTB layout" in capsys.readouterr().err
+
+
+def test_the_policy_run_keeps_the_daemon_defaults_and_the_other_turns_the_detector_off():
+    control, mav = ControlSettings(mode="gimbal_angle"), MavlinkSettings(connection="udpout:127.0.0.1:1")
+    alone = demo_config("virtualcam:x", "nano", [0.1, 0.2, 0.3, 0.4], control, mav, 30.0, policy=False)
+    policy = demo_config("virtualcam:x", "auto", [0.1, 0.2, 0.3, 0.4], control, mav, 30.0, policy=True)
+    assert alone["reinit"] == {"auto_acquire": False, "verify_interval_s": 0.0}
+    assert "reinit" not in policy and "detector" not in policy  # the defaults: checks, absence, search
+    assert policy["tracker"] == {"name": "auto", "initial_box": [0.1, 0.2, 0.3, 0.4]}
+    assert alone["control"] == policy["control"] == {"enabled": True, "mode": "gimbal_angle",
+                                                      "camera": {"hfov_deg": 30.0}}
+    yaml.safe_dump(policy)  # what the demo writes for `flycamd run --config`
+
+
+def test_bad_modes_are_one_line_and_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "benchmark.closed_loop", "x", "--modes", "gimbal_spin"],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "unknown mode(s) gimbal_spin" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_demo_policy_needs_the_daemon():
+    proc = subprocess.run([sys.executable, "-m", "flycamd.sim.demo", "--policy", "--in-process"],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "--policy needs the daemon" in proc.stderr
