@@ -14,7 +14,7 @@ from test_daemon_policy import _reinit  # the reinit settings with changes
 from flycamd.config import replace_path
 from flycamd.core import Box, TrackState
 from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer
-from flycamd.daemon.policy import KEEP, LOSE, REINIT, PatchTemplate, Verification
+from flycamd.daemon.policy import KEEP, LOSE, REINIT, Evidence, PatchTemplate, Verification
 from flycamd.daemon.settings import DaemonConfig
 from flycamd.daemon.trackrun import FAR_MARGIN, TrackRun
 
@@ -124,24 +124,24 @@ def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_chec
     v.seen = True
     track = Box(100, 100, 20, 40)
     # colour unknown (-1), grey template: like -> a detector miss; unlike -> absence after two
-    assert v.judge(None, 0.0, track, None, track_unlike=False).action == KEEP
-    assert v.judge(None, 0.0, track, None, track_unlike=True).action == KEEP
-    assert v.judge(None, 0.0, track, None, track_unlike=True).action == LOSE
+    assert v.judge(None, 0.0, track, None, Evidence(track_unlike=False)).action == KEEP
+    assert v.judge(None, 0.0, track, None, Evidence(track_unlike=True)).action == KEEP
+    assert v.judge(None, 0.0, track, None, Evidence(track_unlike=True)).action == LOSE
     # the detector's fixed colour threshold (0.45) counts, unless the target's colour varies too much
     v.misses = 0
-    assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False).action == KEEP
-    assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False).action == LOSE
+    assert v.judge(None, 0.0, track, None, Evidence(track_distance=0.6, track_unlike=False)).action == KEEP
+    assert v.judge(None, 0.0, track, None, Evidence(track_distance=0.6, track_unlike=False)).action == LOSE
     for _ in range(3):
-        assert v.judge(None, 0.0, track, None, track_distance=0.6, track_unlike=False,
-                       colour_varies=True).action == KEEP
+        evidence = Evidence(track_distance=0.6, track_unlike=False, colour_varies=True)
+        assert v.judge(None, 0.0, track, None, evidence).action == KEEP
     v.reset(now=10.0)
     far_iou = Box(118, 100, 20, 40)  # overlaps the track (not a look-alike), IoU 0.05 < verify_iou 0.1
     assert 0 < track.iou(far_iou) < 0.1
     # checks 0.1 s apart: only the first one after an interval counts
-    assert v.judge(far_iou, 0.9, track, None, now=10.6).event == "verify:disagree"
-    assert v.judge(far_iou, 0.9, track, None, now=10.7).action == KEEP
-    assert v.judge(far_iou, 0.9, track, None, now=10.8).action == KEEP
-    assert v.judge(far_iou, 0.9, track, None, now=11.3).action == REINIT
+    assert v.judge(far_iou, 0.9, track, None, Evidence(now=10.6)).event == "verify:disagree"
+    assert v.judge(far_iou, 0.9, track, None, Evidence(now=10.7)).action == KEEP
+    assert v.judge(far_iou, 0.9, track, None, Evidence(now=10.8)).action == KEEP
+    assert v.judge(far_iou, 0.9, track, None, Evidence(now=11.3)).action == REINIT
 
 
 class _Link:

@@ -21,6 +21,7 @@ from flycamd.daemon.policy import (
     LOSE,
     REINIT,
     Acquisition,
+    Evidence,
     Fit,
     LossPolicy,
     TrackCheck,
@@ -74,10 +75,10 @@ def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalik
         assert v.judge(None, 0.0, track, 0.9).action == KEEP
     far = Box(300, 100, 20, 50)
     assert v.judge(far, 0.9, track, 0.9).event == "verify:lookalike"
-    assert v.judge(far, 0.9, track, 0.2, track_distance=0.1, target_distance=0.6).event == "verify:lookalike"
+    assert v.judge(far, 0.9, track, 0.2, Evidence(0.1, 0.6)).event == "verify:lookalike"
     assert v.judge(far, 0.9, track, 0.2).event == "verify:lookalike"  # no appearance evidence
     # The track sits on background and the detection looks like the target: it moved there.
-    assert v.judge(far, 0.9, track, 0.2, track_distance=0.7, target_distance=0.1).event == "verify:disagree"
+    assert v.judge(far, 0.9, track, 0.2, Evidence(0.7, 0.1)).event == "verify:disagree"
     v.disagreements = 0
     drifted = Box(110, 100, 20, 50)  # IoU 10x50 / 30x50 = 0.33 >= verify_iou 0.3
     assert v.judge(drifted, 0.9, track, 0.2).event == "verify:agree"
@@ -92,18 +93,18 @@ def test_an_unsure_tracker_off_its_target_is_reinitialised_at_the_first_check() 
                              appearance_max_distance=0.45))
     track, found = Box(100, 100, 20, 50), Box(150, 100, 20, 50)  # apart: the rider slipped out of the box
     # Score 0.8 < 0.9, the track fails the colour check (0.6 > 0.45), the detection passes it (0.3).
-    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3).action == REINIT
-    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3).event == "verify:moved"
+    assert v.judge(found, 0.9, track, 0.8, Evidence(0.6, 0.3)).action == REINIT
+    assert v.judge(found, 0.9, track, 0.8, Evidence(0.6, 0.3)).event == "verify:moved"
     # Any one condition missing: an ordinary disagreement (counted: REINIT only at the second).
-    assert v.judge(found, 0.9, track, 0.95, 0.6, 0.3).event == "verify:disagree"  # the tracker is sure
+    assert v.judge(found, 0.9, track, 0.95, Evidence(0.6, 0.3)).event == "verify:disagree"  # tracker sure
     v.disagreements = 0
-    assert v.judge(found, 0.9, track, 0.8, 0.44, 0.3).action == KEEP  # the track passes the colour check
+    assert v.judge(found, 0.9, track, 0.8, Evidence(0.44, 0.3)).action == KEEP  # the track passes colour
     v.disagreements = 0
-    assert v.judge(found, 0.9, track, 0.8, 0.7, 0.5).action == KEEP  # the detection fails it
+    assert v.judge(found, 0.9, track, 0.8, Evidence(0.7, 0.5)).action == KEEP  # the detection fails it
     v.disagreements = 0
-    assert v.judge(found, 0.9, track, 0.8, 0.6, 0.3, track_unlike=False).action == KEEP  # template vouches
+    assert v.judge(found, 0.9, track, 0.8, Evidence(0.6, 0.3, False)).action == KEEP  # template vouches
     v.disagreements = 0
-    assert v.judge(found, 0.3, track, 0.8, 0.6, 0.3).event == "verify:lookalike"  # an unsure detection
+    assert v.judge(found, 0.3, track, 0.8, Evidence(0.6, 0.3)).event == "verify:lookalike"  # unsure detection
 
 
 def test_a_sure_tracker_off_its_target_is_reinitialised_when_the_template_tells_them_apart() -> None:
@@ -113,7 +114,7 @@ def test_a_sure_tracker_off_its_target_is_reinitialised_when_the_template_tells_
 
     def judge(track_unlike, target_unlike, score=0.99, now=1.0):  # noqa: ANN001, ANN202
         v.disagreements = 0
-        return v.judge(found, 0.9, track, score, 0.6, 0.3, track_unlike, now, target_unlike=target_unlike)
+        return v.judge(found, 0.9, track, score, Evidence(0.6, 0.3, track_unlike, target_unlike, now))
 
     # NanoTrack's score stays high on the wave; the template finds the track unlike and the detection like
     assert (judge(True, False).action, judge(True, False).event) == (REINIT, "verify:moved")
@@ -124,7 +125,7 @@ def test_a_sure_tracker_off_its_target_is_reinitialised_when_the_template_tells_
     assert judge(False, False).action == KEEP
     # the colour checks must agree too: a track that passes its own (0.4 <= 0.45) is not moved
     v.disagreements = 0
-    assert v.judge(found, 0.9, track, 0.99, 0.4, 0.3, True, 1.0, target_unlike=False).action == KEEP
+    assert v.judge(found, 0.9, track, 0.99, Evidence(0.4, 0.3, True, False, now=1.0)).action == KEEP
 
 
 def test_a_box_swollen_around_its_detection_is_reinitialised_on_it() -> None:
@@ -194,20 +195,20 @@ def test_verification_loses_only_after_confirmed_misses_of_a_target_the_detector
     for _ in range(4):  # never confirmed by the detector (too small for it): misses mean nothing
         assert v.judge(None, 0.0, track, 0.1).action == KEEP
     assert v.judge(track, 0.9, track, 0.1).event == "verify:agree" and v.seen
-    assert v.judge(None, 0.0, track, 0.1, track_distance=0.1).action == KEEP  # still looks like it
+    assert v.judge(None, 0.0, track, 0.1, Evidence(track_distance=0.1)).action == KEEP  # still looks like it
     assert v.judge(None, 0.0, track, 0.1).action == KEEP  # appearance unknown: no evidence either
-    assert v.judge(None, 0.0, track, 0.1, track_distance=0.8).action == KEEP  # 1st miss on background
-    assert v.judge(None, 0.0, track, 0.1, track_distance=0.8).action == LOSE
+    assert v.judge(None, 0.0, track, 0.1, Evidence(track_distance=0.8)).action == KEEP  # 1st miss, background
+    assert v.judge(None, 0.0, track, 0.1, Evidence(track_distance=0.8)).action == LOSE
     assert v.judge(None, 0.0, None, 0.1).event == "verify:stale"
 
 
 def test_misses_make_an_absence_only_when_they_span_absence_span_s_unless_the_target_was_leaving() -> None:
     v = Verification(_reinit(confident_score=0.5, absence_checks=2, absence_span_s=0.3))
     track = Box(100, 100, 20, 50)
-    assert v.judge(track, 0.9, track, 0.1, now=0.5).event == "verify:agree"
+    assert v.judge(track, 0.9, track, 0.1, Evidence(now=0.5)).event == "verify:agree"
 
     def miss(now: float, leaving: bool = False) -> str:
-        return v.judge(None, 0.0, track, 0.1, track_distance=0.8, now=now, leaving=leaving).event
+        return v.judge(None, 0.0, track, 0.1, Evidence(track_distance=0.8, now=now, leaving=leaving)).event
 
     # checks asked at once land on nearly the same frame: 0.07 and 0.29 s after the first miss are
     # not yet 0.3 s of absence; 0.30 s is
@@ -215,7 +216,8 @@ def test_misses_make_an_absence_only_when_they_span_absence_span_s_unless_the_ta
     # a target leaving at the frame's edge: the second miss, however soon
     assert [miss(2.0), miss(2.04, leaving=True)] == ["verify:miss", "verify:absent"]
     # a detection in between starts the span afresh
-    assert miss(3.0) == "verify:miss" and v.judge(track, 0.9, track, 0.1, now=3.1).event == "verify:agree"
+    assert miss(3.0) == "verify:miss"
+    assert v.judge(track, 0.9, track, 0.1, Evidence(now=3.1)).event == "verify:agree"
     assert [miss(3.2), miss(3.45), miss(3.55)] == ["verify:miss", "verify:miss", "verify:absent"]
 
 

@@ -120,6 +120,30 @@ class Verdict:
     event: str = ""  # e.g. 'verify:agree', 'verify:miss', 'verify:disagree', 'verify:lookalike'
 
 
+@dataclass(frozen=True)
+class Evidence:
+    """What else is known when a check answers, beside the detection and the tracked box.
+
+    `track_distance` / `target_distance`: the tracked box's / the detection's colour distance to the
+    detector's template of the target (-1: unknown, e.g. nothing learnt yet). `track_unlike` /
+    `target_unlike`: the tracker's own grey-level template check (`PatchTemplate`) of those boxes on the
+    checked frame (None: no evidence). `now`: the check's time (None: checks are not timed). `colour_varies`:
+    the tracker's calibration shows that the target's colour varies too much for any threshold (a rider in
+    a jump). `leaving`: a published box touched the frame's edge in the last second.
+    """
+
+    track_distance: float = -1.0
+    target_distance: float = -1.0
+    track_unlike: bool | None = None
+    target_unlike: bool | None = None
+    now: float | None = None
+    colour_varies: bool = False
+    leaving: bool = False
+
+
+NO_EVIDENCE = Evidence()
+
+
 def _inside(target: Box, tracked: Box) -> bool:
     """`target` lies inside `tracked` (`INSIDE` of its area)."""
     return target.intersection(tracked) >= INSIDE * target.area
@@ -220,39 +244,34 @@ class Verification:
         """The tracker's own confidence in its current box."""
         return score is not None and score >= self.s.confident_score
 
-    def judge(self, target: Box | None, target_conf: float, tracked: Box | None,
-              score: float | None, track_distance: float = -1.0, target_distance: float = -1.0,
-              track_unlike: bool | None = None, now: float | None = None,
-              colour_varies: bool = False, leaving: bool = False,
-              target_unlike: bool | None = None) -> Verdict:
-        """The meaning of a check that found `target` (or nothing) for a track at `tracked`.
+    def judge(self, target: Box | None, target_conf: float, tracked: Box | None, score: float | None,
+              evidence: Evidence = NO_EVIDENCE) -> Verdict:
+        """The meaning of a check that found `target` (or nothing) for a track at `tracked` (`Evidence`).
 
-        `track_distance`: the tracked box's colour distance to the target's template (-1: unknown);
-        a miss on a box that still looks like the target is the detector's failure, not an absence.
-        `track_unlike`: the tracker's own grey-level template check (`PatchTemplate`) of the tracked
-        box on the checked frame; a miss counts when either template finds the box unlike, the
-        detector's fixed colour threshold only unless the tracker's calibration shows that the target's
-        colour varies too much for any threshold (`colour_varies`: a rider in a jump). `now`: the
-        check's time; checks asked for early (a box unlike the target) confirm an absence quickly, but a
-        disagreement counts at most once per `verify_interval_s`, as with regular checks only, and the
-        misses that make an absence must span `absence_span_s` unless the target was `leaving` (a
-        published box touched the frame's edge in the last second). `target_unlike`: the same template
-        check of the detection's box.
+        A miss on a box that still looks like the target is the detector's failure, not an absence: a
+        miss counts when either template finds the box unlike, the detector's fixed colour threshold
+        only unless the target's colour varies too much for any threshold. Checks asked for early (a box
+        unlike the target) confirm an absence quickly, but a disagreement counts at most once per
+        `verify_interval_s`, as with regular checks only, and the misses that make an absence must span
+        `absence_span_s` unless the target was leaving at the frame's edge.
         """
+        e = evidence
+        track_distance, target_distance, now = e.track_distance, e.target_distance, e.now
+        track_unlike, target_unlike = e.track_unlike, e.target_unlike
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
             # Either template may show the box on something else; unknown appearance (-1: nothing
             # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
-            colour_like = colour_varies or track_distance <= self.s.appearance_max_distance
+            colour_like = e.colour_varies or track_distance <= self.s.appearance_max_distance
             looks_like = track_unlike is not True and colour_like
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
             if self.misses == 1:
                 self.first_miss_ts = now
-            spanned = (leaving or now is None or self.first_miss_ts is None
+            spanned = (e.leaving or now is None or self.first_miss_ts is None
                        or now - self.first_miss_ts >= self.s.absence_span_s)
             if self.misses < self.s.absence_checks or not spanned:
                 return Verdict(KEEP, "verify:miss")

@@ -39,6 +39,7 @@ from flycamd.daemon.policy import (
     LOSE,
     REINIT,
     Acquisition,
+    Evidence,
     Fit,
     LossPolicy,
     PatchTemplate,
@@ -425,11 +426,11 @@ class TrackRun:
             track_unlike = self.patches.unlike(track_d)
             if checked is not None and answer.target is not None:
                 target_unlike = self._unlike_on(answer.frame_index, answer.target, frame=checked)
-        verdict = self.verification.judge(answer.target, answer.confidence, tracked, score,
-                                          answer.track_distance, answer.target_distance,
-                                          track_unlike, self.clock() if self.patches else None,
-                                          self.patches is not None and self.patches.colour_varies(),
-                                          self._leaving(), target_unlike)
+        evidence = Evidence(answer.track_distance, answer.target_distance, track_unlike, target_unlike,
+                            now=self.clock() if self.patches else None,
+                            colour_varies=self.patches is not None and self.patches.colour_varies(),
+                            leaving=self._leaving())
+        verdict = self.verification.judge(answer.target, answer.confidence, tracked, score, evidence)
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
             # The detector confirms this view of the target; a box the template finds unlike is never
