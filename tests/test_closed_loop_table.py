@@ -7,11 +7,12 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
 import yaml
 
 from benchmark.closed_loop import LoopRow, closed_loop_clips, format_table
 from flycamd.control.settings import ControlSettings, MavlinkSettings
-from flycamd.sim.demo import CentringResult, demo_config
+from flycamd.sim.demo import CentringResult, demo_config, run_closed_loop_demo
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -67,3 +68,5 @@ def test_demo_policy_needs_the_daemon():
     proc = subprocess.run([sys.executable, "-m", "flycamd.sim.demo", "--policy", "--in-process"],
                           capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2 and "--policy needs the daemon" in proc.stderr
+    with pytest.raises(ValueError, match="needs use_daemon"):
+        run_closed_loop_demo(policy=True, use_daemon=False, echo=False)

@@ -190,6 +190,8 @@ def run_closed_loop_demo(
     `policy` (with `use_daemon`): the daemon's own detector and re-initialisation policy, as configured
     by default (checks, absence, re-acquisition); otherwise the tracker alone follows the selection.
     """
+    if policy and not use_daemon:
+        raise ValueError("policy=True needs use_daemon=True: the in-process rig runs no detector")
     if clip is None:
         from flycamd.sim.world import SimWorld
 
