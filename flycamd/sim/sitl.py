@@ -33,6 +33,7 @@ from flycamd.mavlink import connect, mavlink
 logger = logging.getLogger(__name__)
 
 CLONE_NEWNET = 0x40000000
+SET_POSE_RETRY_S = 4.0  # Monitor.set_pose sends the pose again after this long without the gimbal there
 ARDUPILOT_DAEMON_PORT, ARDUPILOT_MONITOR_PORT, ARDUPILOT_SPARE_PORT = 5762, 5763, 5760
 PX4_ONBOARD = "udpin:127.0.0.1:14540"
 PX4_GCS = "udpin:127.0.0.1:14550"
@@ -263,23 +264,35 @@ class Monitor:
             time.sleep(0.05)
         return False
 
-    def set_pose(self, pitch_deg: float, yaw_deg: float, *, px4: bool = False) -> None:
-        """Point the gimbal (as this endpoint) and wait until it is there."""
-        if px4:
-            self.command(mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 250, 190, -1, -1)
-            time.sleep(0.2)
-            self.command(mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, pitch_deg, yaw_deg, math.nan, math.nan)
-        else:
-            for _ in range(3):
-                self.conn.mav.gimbal_manager_set_pitchyaw_send(
-                    1, 1, 0, 1, math.radians(pitch_deg), math.radians(yaw_deg), math.nan, math.nan
+    def set_pose(
+        self, pitch_deg: float, yaw_deg: float, *, px4: bool = False, timeout_s: float = 20.0
+    ) -> None:
+        """Point the gimbal (as this endpoint) and wait until it is there, sending the pose again every
+        `SET_POSE_RETRY_S` (a busy autopilot may drop a command); AssertionError if it never gets there."""
+        deadline = time.monotonic() + timeout_s
+        reached = False
+        while not reached and time.monotonic() < deadline:
+            if px4:
+                self.command(mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 250, 190, -1, -1)
+                time.sleep(0.2)
+                self.command(
+                    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, pitch_deg, yaw_deg, math.nan, math.nan
                 )
-                time.sleep(0.05)
-        self.wait_for(
-            lambda: self.pan_now() is not None and abs(_wrap_deg(self.pan_now() - yaw_deg)) < 1.0, 8.0
-        )
+            else:
+                for _ in range(3):
+                    self.conn.mav.gimbal_manager_set_pitchyaw_send(
+                        1, 1, 0, 1, math.radians(pitch_deg), math.radians(yaw_deg), math.nan, math.nan
+                    )
+                    time.sleep(0.05)
+            reached = self.wait_for(
+                lambda: self.pan_now() is not None and abs(_wrap_deg(self.pan_now() - yaw_deg)) < 1.0,
+                max(0.0, min(SET_POSE_RETRY_S, deadline - time.monotonic())),
+            )
         if px4:
             self.command(mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -3, -3, -1, -1)
+        if not reached:
+            raise AssertionError(f"the gimbal did not reach pan {yaw_deg:.1f} deg within {timeout_s:.0f} s "
+                                 f"(pan now {self.pan_now()})")
         time.sleep(0.3)
 
     def close(self) -> None:
