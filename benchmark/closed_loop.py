@@ -20,8 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-logger = logging.getLogger(__name__)
-
 MODES = ("gimbal_angle", "gimbal_rate")
 SETUP_S = 20.0  # on top of the clip's duration: the daemon's start-up (children, models) and its stop
 
@@ -110,14 +108,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     tracker = resolve_auto(DaemonConfig()).tracker.name  # the tracker the policy runs, for the baseline
-    rows = []
+    rows, failed = [], 0
     for clip in clips:
         for mode in modes:
-            rows.append(LoopRow(clip.name, mode, run_clip(clip, mode, tracker, False),
-                                run_clip(clip, mode, tracker, True)))
+            try:  # one clip that cannot run (no visible target, a daemon that would not start) is named
+                rows.append(LoopRow(clip.name, mode, run_clip(clip, mode, tracker, False),
+                                    run_clip(clip, mode, tracker, True)))
+            except (FlycamError, OSError, ValueError) as exc:
+                failed += 1
+                print(f"{clip.name} {mode}: failed: {exc}", file=sys.stderr, flush=True)
+                continue
             print(f"{clip.name} {mode}: done", file=sys.stderr, flush=True)
     print(format_table(rows, tracker), end="")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -70,3 +70,30 @@ def test_demo_policy_needs_the_daemon():
     assert proc.returncode == 2 and "--policy needs the daemon" in proc.stderr
     with pytest.raises(ValueError, match="needs use_daemon"):
         run_closed_loop_demo(policy=True, use_daemon=False, echo=False)
+
+
+def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monkeypatch, capsys):
+    import cv2
+    import numpy as np
+
+    from benchmark import closed_loop
+
+    for name in ("good", "bad"):
+        (tmp_path / name / "img").mkdir(parents=True)
+        for k in (1, 2):
+            image = np.full((90, 160, 3), 40 * k, np.uint8)
+            cv2.imwrite(str(tmp_path / name / "img" / f"{k:04d}.jpg"), image)
+        (tmp_path / name / "groundtruth_rect.txt").write_text("10,10,20,30\n12,10,20,30\n")
+
+    def fake_run(clip, mode, tracker, policy):  # noqa: ANN001, ANN202 - the real one runs the daemon
+        if clip.name == "bad":
+            raise ValueError("no frame with a visible ground-truth target")
+        return _result(1.0 if policy else 0.5, 1.0, 2.0)
+
+    monkeypatch.setattr(closed_loop, "run_clip", fake_run)
+    code = closed_loop.main([str(tmp_path / "bad"), str(tmp_path / "good"), "--modes", "gimbal_angle"])
+    out, err = capsys.readouterr()
+    assert code == 1
+    assert "bad gimbal_angle: failed: no frame with a visible ground-truth target" in err
+    assert "| good | gimbal_angle | 50.0 % | 1.00 / 2.00 | 100.0 % | 1.00 / 2.00 |" in out
+    assert "| bad |" not in out
