@@ -115,29 +115,34 @@ def test_daemon_controls_the_gimbal_acks_the_gcs_and_zeroes_on_sigterm(tmp_path)
                 proc.communicate()
 
 
+def _up_to_two_runs(capsys, label: str, min_frames: int, min_inside: float, **demo):  # noqa: ANN001, ANN003
+    """Real time on a shared machine: a second run is allowed, and both runs are printed, so a rare loss
+    stays visible; the last run is returned."""
+    for attempt in range(2):
+        result = run_closed_loop_demo(use_daemon=True, echo=False, **demo)
+        with capsys.disabled():
+            print(f"\n({label}, run {attempt + 1}) " + result.summary())
+        if result.frames > min_frames and result.inside_fraction >= min_inside:
+            break
+    return result
+
+
 def test_daemon_closed_loop_on_a_real_clip(data_dir, capsys):
     seq = data_dir / "uav123" / "person12_1"
     if not seq.is_dir():
         pytest.skip(f"{seq} not found")
-    # Real time on a shared machine: once in ~20 CI runs CSRT lost the person for a while (inside 0.73).
-    # A second run is allowed, and both runs are printed, so the rare loss stays visible.
-    for attempt in range(2):
-        result = run_closed_loop_demo(
-            mode="gimbal_rate",
-            clip=seq,
-            view=(480, 270),
-            hfov_deg=30.0,
-            fps=30.0,
-            clip_fps=10.0,  # real speed: the daemon has more stages (and latency) than the in-process rig
-            tracker="csrt",
-            use_daemon=True,
-            max_s=45.0,
-            echo=False,
-        )
-        with capsys.disabled():
-            print(f"\n(daemon, run {attempt + 1}) " + result.summary())
-        if result.frames > 100 and result.inside_fraction >= 0.95:
-            break
+    # Once in ~20 CI runs CSRT lost the person for a while (inside 0.73): hence the second run.
+    result = _up_to_two_runs(
+        capsys, "daemon", 100, 0.95,
+        mode="gimbal_rate",
+        clip=seq,
+        view=(480, 270),
+        hfov_deg=30.0,
+        fps=30.0,
+        clip_fps=10.0,  # real speed: the daemon has more stages (and latency) than the in-process rig
+        tracker="csrt",
+        max_s=45.0,
+    )
     assert result.frames > 100
     assert result.inside_fraction >= 0.95
 
@@ -149,12 +154,7 @@ def test_daemon_policy_keeps_the_person_in_view_through_occlusions(data_dir, mod
     seq = data_dir / "uav123" / "group3_2_f523-782"
     if not seq.is_dir():
         pytest.skip(f"{seq} not found")
-    for attempt in range(2):  # real time on a shared machine, as above
-        result = run_closed_loop_demo(mode="gimbal_angle", clip=seq, clip_fps=10.0, tracker="auto",
-                                      use_daemon=True, policy=True, max_s=26.0 + 20.0, echo=False)
-        with capsys.disabled():
-            print(f"\n(daemon policy, run {attempt + 1}) " + result.summary())
-        if result.frames > 300 and result.inside_fraction >= 0.9:
-            break
+    result = _up_to_two_runs(capsys, "daemon policy", 300, 0.9, mode="gimbal_angle", clip=seq, clip_fps=10.0,
+                             tracker="auto", policy=True, max_s=26.0 + 20.0)
     assert result.frames > 300
     assert result.inside_fraction >= 0.9
