@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from benchmark.closed_loop import LoopRow, closed_loop_clips, format_table
-from flycamd.control.settings import ControlSettings, MavlinkSettings
+from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
 from flycamd.sim.demo import CentringResult, demo_config, run_closed_loop_demo
 
 REPO = Path(__file__).resolve().parent.parent
@@ -46,9 +46,10 @@ def test_only_otb_layout_clips_are_played(tmp_path, capsys):
 
 
 def test_the_policy_run_keeps_the_daemon_defaults_and_the_other_turns_the_detector_off():
-    control, mav = ControlSettings(mode="gimbal_angle"), MavlinkSettings(connection="udpout:127.0.0.1:1")
-    alone = demo_config("virtualcam:x", "nano", [0.1, 0.2, 0.3, 0.4], control, mav, 30.0, policy=False)
-    policy = demo_config("virtualcam:x", "auto", [0.1, 0.2, 0.3, 0.4], control, mav, 30.0, policy=True)
+    control = ControlSettings(mode="gimbal_angle", camera=CameraModelSettings(hfov_deg=30.0))
+    mav = MavlinkSettings(connection="udpout:127.0.0.1:1")
+    alone = demo_config("virtualcam:x", "nano", [0.1, 0.2, 0.3, 0.4], control, mav, policy=False)
+    policy = demo_config("virtualcam:x", "auto", [0.1, 0.2, 0.3, 0.4], control, mav, policy=True)
     assert alone["reinit"] == {"auto_acquire": False, "verify_interval_s": 0.0}
     assert "reinit" not in policy and "detector" not in policy  # the defaults: checks, absence, search
     assert policy["tracker"] == {"name": "auto", "initial_box": [0.1, 0.2, 0.3, 0.4]}

@@ -255,23 +255,22 @@ class Verification:
         `verify_interval_s`, as with regular checks only, and the misses that make an absence must span
         `absence_span_s` unless the target was leaving at the frame's edge.
         """
-        e = evidence
-        track_distance, target_distance, now = e.track_distance, e.target_distance, e.now
-        track_unlike, target_unlike = e.track_unlike, e.target_unlike
+        track_distance, target_distance = evidence.track_distance, evidence.target_distance
+        track_unlike, target_unlike, now = evidence.track_unlike, evidence.target_unlike, evidence.now
         if tracked is None:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
             # Either template may show the box on something else; unknown appearance (-1: nothing
             # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
-            colour_like = e.colour_varies or track_distance <= self.s.appearance_max_distance
+            colour_like = evidence.colour_varies or track_distance <= self.s.appearance_max_distance
             looks_like = track_unlike is not True and colour_like
             if not self.seen or self.confident(score) or looks_like:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
             if self.misses == 1:
                 self.first_miss_ts = now
-            spanned = (e.leaving or now is None or self.first_miss_ts is None
+            spanned = (evidence.leaving or now is None or self.first_miss_ts is None
                        or now - self.first_miss_ts >= self.s.absence_span_s)
             if self.misses < self.s.absence_checks or not spanned:
                 return Verdict(KEEP, "verify:miss")

@@ -281,7 +281,6 @@ def demo_config(
     initial_box: list[float],
     control: ControlSettings,
     mav: MavlinkSettings,
-    hfov_deg: float,
     policy: bool = False,
 ) -> dict[str, Any]:
     """The `flycamd run` config of a closed-loop run: the virtual camera `spec`, the target selected at
@@ -292,7 +291,7 @@ def demo_config(
     cfg: dict[str, Any] = {
         "source": {"spec": spec},
         "tracker": {"name": tracker, "initial_box": initial_box},
-        "control": {"enabled": True, "mode": control.mode, "camera": {"hfov_deg": hfov_deg}},
+        "control": {"enabled": True, "mode": control.mode, "camera": {"hfov_deg": control.camera.hfov_deg}},
         "mavlink": {"connection": mav.connection, "profile": mav.profile},
         "metrics": {"port": 0},
     }
@@ -337,7 +336,7 @@ def _run_daemon(
             box = _to_view(first_gt, cam, *pointing0)
             cam.close()
         rel = [box.x / view[0], box.y / view[1], box.w / view[0], box.h / view[1]]
-        cfg = demo_config(spec, tracker, rel, control, mav, hfov_deg, policy)
+        cfg = demo_config(spec, tracker, rel, control, mav, policy)
         cfg_path = Path(tmp) / "demo.yaml"
         cfg_path.write_text(yaml.safe_dump(cfg))
         cmd = [sys.executable, "-m", "flycamd", "run", "--config", str(cfg_path), *daemon_args]
