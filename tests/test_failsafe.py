@@ -190,6 +190,10 @@ def relay_rig():
         MavlinkSettings(connection=f"udpout:127.0.0.1:{vehicle.port}"), ControlSettings(deadman_s=0.15)
     ).start()
     child = connect(relay.endpoint, source_system=1, source_component=191)
+    deadline = time.monotonic() + 5.0  # the relay's thread opens the vehicle link; a loaded machine is slow
+    while not relay.link_open and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert relay.link_open, "the relay never opened the vehicle link"
     yield vehicle, relay, child
     child.close()
     relay.close()

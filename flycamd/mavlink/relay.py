@@ -108,6 +108,12 @@ class Relay:
         """The connection string the control process uses."""
         return f"udpout:127.0.0.1:{self.port}"
 
+    @property
+    def link_open(self) -> bool:
+        """The vehicle connection is open: what the control process sends is forwarded (before, and
+        while it is reopened, packets are dropped; the dead-man still watches their motion)."""
+        return self._conn is not None
+
     # --- lifecycle ------------------------------------------------------------------------------------
     def start(self) -> Relay:
         """Start the two forwarding threads (the vehicle connection is opened, and reopened, by them)."""
