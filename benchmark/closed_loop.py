@@ -1,13 +1,17 @@
 """The gimbal following the person, in closed loop: `python -m benchmark.closed_loop CLIPS...`.
 
-For each clip in the OTB layout (img/ + groundtruth_rect.txt) and each control mode, the real
-`flycamd run` tracks a view (480x270, 30 deg horizontal field of view) cut from the clip where the
+For each clip and each control mode, the real `flycamd run` tracks a view cut from the clip where the
 simulated gimbal points (`flycamd.sim`: a fake autopilot speaking real MAVLink on 127.0.0.1, a virtual
 camera), played in real time at the clip's frame rate (a suite's `fps`), with the target selected on
-its first frame as a ground station would. Each clip runs twice: with the tracker alone (the detector
-neither checks nor re-acquires) and with the daemon's own policy (the default config: checks, absence,
-re-acquisition). Printed per run: the fraction of frames with a visible target whose centre lies
-inside the view, and the centring error (distance of the ground-truth centre from the view's centre).
+its first frame as a ground station would. The view is 480x270 with a 30 deg horizontal field of view
+where the clip holds it (`VIEW`), else `SMALL_VIEW` of the clip's size (a 320x240 clip: 192x144), and
+the gimbal starts at 0/0 unless the target's first box lies outside that centred view (then it starts
+on the target). Each clip runs twice: with the tracker alone (the detector neither checks nor
+re-acquires) and with the daemon's own policy (the default config: checks, absence, re-acquisition).
+Printed per run: the fraction of frames with a visible target whose centre lies inside the view, the
+centring error (distance of the ground-truth centre from the view's centre) and, on clips where the
+target is absent on some frames, the fraction of those on which the daemon published a box. Clips
+whose frames the virtual camera cannot play (a subset of an image folder) are named and left out.
 Timing is real: run it on an otherwise idle machine.
 """
 
@@ -22,6 +26,9 @@ from typing import Any
 
 MODES = ("gimbal_angle", "gimbal_rate")
 SETUP_S = 20.0  # on top of the clip's duration: the daemon's start-up (children, models) and its stop
+VIEW = (480, 270)
+HFOV_DEG = 30.0
+SMALL_VIEW = 0.6  # of a clip's width and height, for a clip smaller than VIEW
 
 
 @dataclass(frozen=True)
@@ -34,52 +41,101 @@ class LoopRow:
     policy: Any
 
 
+def frames_path(clip: Any) -> Path | None:
+    """What the virtual camera plays for `clip`: its video, or the folder of its images when they are
+    all of the folder's images (None: it cannot play the clip)."""
+    from flycamd.sim.virtual_camera import IMAGE_SUFFIXES
+
+    if getattr(clip, "video", None) is not None:
+        return Path(clip.video)
+    images = tuple(getattr(clip, "images", ()))
+    if not images:
+        return None
+    folder = images[0].parent
+    in_folder = tuple(sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES))
+    return folder if in_folder == images else None
+
+
 def closed_loop_clips(clips: list[Any]) -> list[Any]:
-    """The clips the virtual camera can play (OTB layout); the others are named and left out."""
+    """The clips the virtual camera can play; the others are named and left out."""
     kept = []
     for clip in clips:
-        folder = Path(clip.path)
-        if (folder / "groundtruth_rect.txt").is_file() and (folder / "img").is_dir():
+        if frames_path(clip) is not None:
             kept.append(clip)
         else:
-            print(f"{clip.name}: not in the OTB layout (img/ + groundtruth_rect.txt); left out",
+            print(f"{clip.name}: its frames are not a whole image folder or a video; left out",
                   file=sys.stderr)
     return kept
+
+
+def view_for(width: int, height: int) -> tuple[int, int]:
+    """The view cut from a clip of `width` x `height`: `VIEW` where it fits, else `SMALL_VIEW` of it
+    (even sizes)."""
+    if width >= VIEW[0] and height >= VIEW[1]:
+        return VIEW
+    return 2 * round(SMALL_VIEW * width / 2), 2 * round(SMALL_VIEW * height / 2)
+
+
+def starts_outside(box: Any, width: int, height: int, view: tuple[int, int]) -> bool:
+    """`box` (clip pixels) is not wholly inside the view centred on the clip."""
+    x0, y0 = (width - view[0]) / 2, (height - view[1]) / 2
+    return box.x < x0 or box.y < y0 or box.x + box.w > x0 + view[0] or box.y + box.h > y0 + view[1]
 
 
 def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
     """One closed-loop run of the real daemon on `clip`."""
     from flycamd.sim.demo import run_closed_loop_demo
 
+    gt = [g.box if g.has_object and g.box is not None and g.box.area > 0 else None for g in clip.ground_truth]
+    first = next((b for b in gt if b is not None), None)
+    if first is None:
+        raise ValueError("no frame with a visible ground-truth target")
+    view = view_for(clip.width, clip.height)
     return run_closed_loop_demo(
         mode=mode,
-        clip=clip.path,
+        clip=frames_path(clip),
+        ground_truth=gt,
+        view=view,
+        hfov_deg=HFOV_DEG,
         clip_fps=float(clip.fps),
         tracker="auto" if policy else tracker,
         use_daemon=True,
         policy=policy,
         max_s=clip.n_frames / float(clip.fps) + SETUP_S,
+        start_centred=starts_outside(first, clip.width, clip.height, view),
         echo=False,
     )
 
 
+def _absent(result: Any) -> str:
+    boxed = getattr(result, "absent_boxed", None)
+    return "" if not getattr(result, "absent_frames", 0) or boxed is None else f"{100 * boxed:.1f} %"
+
+
 def _cells(result: Any) -> str:
     return (f"{100 * result.inside_fraction:.1f} % | {result.mean_error_deg:.2f} / "
-            f"{result.p95_error_deg:.2f}")
+            f"{result.p95_error_deg:.2f} | {_absent(result)}")
+
+
+def _mean_absent(results: list[Any]) -> str:
+    known = [r.absent_boxed for r in results if getattr(r, "absent_frames", 0) and r.absent_boxed is not None]
+    return f"{100 * sum(known) / len(known):.1f} %" if known else ""
 
 
 def format_table(rows: list[LoopRow], tracker: str) -> str:
-    """The runs as a Markdown table, with the mean fraction inside the view per column."""
+    """The runs as a Markdown table, with the mean fraction inside the view per column and the mean
+    fraction of absent frames with a box over the runs that had such frames."""
     lines = [
-        f"| clip | mode | {tracker} alone: inside | error mean / p95 (deg) | policy: inside "
-        "| error mean / p95 (deg) |",
-        "|---|---|---:|---:|---:|---:|",
+        f"| clip | mode | {tracker} alone: inside | error mean / p95 (deg) | box while absent "
+        "| policy: inside | error mean / p95 (deg) | box while absent |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     lines += [f"| {r.clip} | {r.mode} | {_cells(r.alone)} | {_cells(r.policy)} |" for r in rows]
     if rows:
         alone = sum(r.alone.inside_fraction for r in rows) / len(rows)
         policy = sum(r.policy.inside_fraction for r in rows) / len(rows)
-        lines.append(f"| **mean** | | {100 * alone:.1f} % | | {100 * policy:.1f} % | |")
+        lines.append(f"| **mean** | | {100 * alone:.1f} % | | {_mean_absent([r.alone for r in rows])} "
+                     f"| {100 * policy:.1f} % | | {_mean_absent([r.policy for r in rows])} |")
     return "\n".join(lines) + "\n"
 
 

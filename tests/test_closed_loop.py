@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
-from flycamd.sim.demo import centring, read_otb_ground_truth, run_closed_loop_demo
+from flycamd.core import Box
+from flycamd.daemon.tracklog import TRACK_LOG_COLUMNS
+from flycamd.sim.demo import centring, read_boxed, read_otb_ground_truth, run_closed_loop_demo
 
 VIEW = (480, 270)
 HFOV = 30.0
@@ -46,3 +50,28 @@ def test_closed_loop_keeps_the_target_in_view(person12, mode, capsys):
     assert result.frames > 100
     assert result.inside_fraction >= 0.95
     assert result.mean_error_px < 80.0  # a quarter of the view's diagonal would be ~138 px
+
+
+def test_centring_counts_the_absent_frames_that_show_a_box():
+    target = Box(10, 10, 10, 10)
+    gt = [target, None, None, target, None]
+    log = [(f, 0.0, f, 0.0, 0.0, 0.0, 0.0) for f in range(1, 7)]  # clip frame 6: past the ground truth
+    boxed = {1: True, 2: True, 3: False, 4: True}  # no row for frame 5 (the tracker dropped it)
+    result = centring("fixed", log, gt, (100, 100), 100.0, boxed)
+    assert result.frames == 2 and result.inside_fraction == 1.0
+    assert result.mean_error_px == pytest.approx(math.hypot(35, 35))  # centre (15, 15), view's (50, 50)
+    assert result.absent_frames == 3 and result.absent_boxed == 0.5  # frame 2 with a box, 3 without
+    assert "a box on 50.0% of the 3 frames without the target" in result.summary()
+    assert centring("fixed", log, gt, (100, 100), 100.0).absent_boxed is None  # no track log: not known
+
+
+def test_read_boxed_from_a_track_log(tmp_path):
+    path = tmp_path / "track.csv"
+    path.write_text(
+        ",".join(TRACK_LOG_COLUMNS) + "\n"
+        "1,0.0,10.00,10.00,5.00,5.00,1,0.9,tracking,0.01\n"
+        "2,0.1,,,,,0,0.0,lost,0.01\n"
+        "3,0.2,10.00,10.00,5.00,5.00,0,0.2,searching,0.01\n"  # a box not vouched for is not shown
+    )
+    assert read_boxed(path) == {1: True, 2: False, 3: False}
+    assert read_boxed(tmp_path / "missing.csv") == {}

@@ -158,3 +158,27 @@ def test_daemon_policy_keeps_the_person_in_view_through_occlusions(data_dir, mod
                              tracker="auto", policy=True, max_s=26.0 + 20.0)
     assert result.frames > 300
     assert result.inside_fraction >= 0.9
+
+
+def test_closed_loop_on_a_video_clip_counts_the_boxes_shown_while_the_person_is_gone(data_dir, models_dir,
+                                                                                    capsys):
+    """04_pedestrian2 (TLD: a 320x240 video, the walker out of the frame on 72 of its 338 frames), through
+    `benchmark.closed_loop`: a 192x144 view, the clip played at its 25 fps into a 30 fps camera, so 72 x
+    30 / 25 = 86 camera frames without the person. NanoTrack alone never reports failure (a box on all
+    of them); the daemon's policy leaves most of them without a box (9-21 % with one, README)."""
+    from benchmark.closed_loop import run_clip, view_for
+    from benchmark.datasets import resolve_inputs
+
+    seq = data_dir / "tld" / "04_pedestrian2"
+    if not seq.is_dir():
+        pytest.skip(f"{seq} not found")
+    (clip,) = resolve_inputs([seq])
+    assert view_for(clip.width, clip.height) == (192, 144)
+    alone = run_clip(clip, "gimbal_angle", "nano", policy=False)
+    policy = run_clip(clip, "gimbal_angle", "nano", policy=True)
+    with capsys.disabled():
+        print(f"\n(alone) {alone.summary()}\n(policy) {policy.summary()}")
+    for result in (alone, policy):
+        assert 80 <= result.absent_frames <= 92
+    assert alone.absent_boxed is not None and alone.absent_boxed >= 0.9
+    assert policy.absent_boxed is not None and policy.absent_boxed <= 0.5

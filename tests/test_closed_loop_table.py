@@ -10,8 +10,16 @@ from types import SimpleNamespace
 import pytest
 import yaml
 
-from benchmark.closed_loop import LoopRow, closed_loop_clips, format_table
+from benchmark.closed_loop import (
+    LoopRow,
+    closed_loop_clips,
+    format_table,
+    frames_path,
+    starts_outside,
+    view_for,
+)
 from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
+from flycamd.core import Box
 from flycamd.sim.demo import CentringResult, demo_config, run_closed_loop_demo
 
 REPO = Path(__file__).resolve().parent.parent
@@ -25,24 +33,53 @@ def test_table_by_hand():
     rows = [LoopRow("a", "gimbal_angle", _result(0.5, 1.0, 2.0), _result(1.0, 0.5, 1.25)),
             LoopRow("b", "gimbal_rate", _result(0.25, 3.0, 9.5), _result(0.75, 1.5, 4.0))]
     assert format_table(rows, "nano") == (
-        "| clip | mode | nano alone: inside | error mean / p95 (deg) "
-        "| policy: inside | error mean / p95 (deg) |\n"
-        "|---|---|---:|---:|---:|---:|\n"
-        "| a | gimbal_angle | 50.0 % | 1.00 / 2.00 | 100.0 % | 0.50 / 1.25 |\n"
-        "| b | gimbal_rate | 25.0 % | 3.00 / 9.50 | 75.0 % | 1.50 / 4.00 |\n"
-        "| **mean** | | 37.5 % | | 87.5 % | |\n"  # (0.5 + 0.25) / 2, (1.0 + 0.75) / 2
+        "| clip | mode | nano alone: inside | error mean / p95 (deg) | box while absent "
+        "| policy: inside | error mean / p95 (deg) | box while absent |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|\n"
+        "| a | gimbal_angle | 50.0 % | 1.00 / 2.00 |  | 100.0 % | 0.50 / 1.25 |  |\n"
+        "| b | gimbal_rate | 25.0 % | 3.00 / 9.50 |  | 75.0 % | 1.50 / 4.00 |  |\n"
+        "| **mean** | | 37.5 % | |  | 87.5 % | |  |\n"  # (0.5 + 0.25) / 2, (1.0 + 0.75) / 2
     )
 
 
-def test_only_otb_layout_clips_are_played(tmp_path, capsys):
-    otb = tmp_path / "otb"
-    (otb / "img").mkdir(parents=True)
-    (otb / "groundtruth_rect.txt").write_text("1,1,5,5\n")
-    tld = tmp_path / "tld"
-    tld.mkdir()
-    clips = [SimpleNamespace(name="otb", path=otb), SimpleNamespace(name="tld", path=tld)]
-    assert [c.name for c in closed_loop_clips(clips)] == ["otb"]
-    assert "tld: not in the OTB layout" in capsys.readouterr().err
+def test_table_absence_columns_by_hand():
+    absent = CentringResult("gimbal_rate", 100, 1.0, 0.0, 0.0, 1.0, 2.0, absent_frames=40, absent_boxed=0.25)
+    unknown = CentringResult("gimbal_rate", 100, 1.0, 0.0, 0.0, 1.0, 2.0, absent_frames=40)
+    boxed_all = CentringResult("gimbal_rate", 100, 1.0, 0.0, 0.0, 1.0, 2.0, absent_frames=8, absent_boxed=1.0)
+    rows = [LoopRow("a", "gimbal_rate", boxed_all, absent),
+            LoopRow("b", "gimbal_rate", _result(1.0, 1.0, 2.0), unknown)]
+    table = format_table(rows, "nano").splitlines()
+    assert table[2] == ("| a | gimbal_rate | 100.0 % | 1.00 / 2.00 | 100.0 % "
+                        "| 100.0 % | 1.00 / 2.00 | 25.0 % |")
+    assert table[3] == "| b | gimbal_rate | 100.0 % | 1.00 / 2.00 |  | 100.0 % | 1.00 / 2.00 |  |"
+    # The absence means count only the runs that had (known) absent frames: a's alone; a's policy.
+    assert table[4] == "| **mean** | | 100.0 % | | 100.0 % | 100.0 % | | 25.0 % |"
+
+
+def test_clips_play_from_their_video_or_a_whole_image_folder(tmp_path, capsys):
+    folder = tmp_path / "seq" / "img"
+    folder.mkdir(parents=True)
+    images = tuple(folder / f"{k:04d}.jpg" for k in (1, 2, 3))
+    for image in images:
+        image.write_bytes(b"")
+    (folder / "notes.txt").write_text("not an image")
+    video = tmp_path / "clip.mp4"
+    whole = SimpleNamespace(name="whole", video=None, images=images)
+    part = SimpleNamespace(name="part", video=None, images=images[1:])  # a frame range of the folder
+    film = SimpleNamespace(name="film", video=video, images=())
+    assert frames_path(whole) == folder and frames_path(film) == video and frames_path(part) is None
+    assert [c.name for c in closed_loop_clips([whole, part, film])] == ["whole", "film"]
+    assert "part: its frames are not a whole image folder or a video; left out" in capsys.readouterr().err
+
+
+def test_the_view_and_where_the_gimbal_starts():
+    assert view_for(1280, 720) == (480, 270) and view_for(480, 640) == (480, 270)
+    assert view_for(320, 240) == (192, 144)  # 0.6 of each side
+    assert view_for(352, 288) == (212, 172)  # 211.2 -> 212, 172.8 -> 172: even sizes
+    # The view centred on a 320x240 clip spans x 64..256, y 48..192.
+    assert not starts_outside(Box(64, 48, 192, 144), 320, 240, (192, 144))
+    assert starts_outside(Box(47, 45, 17, 66), 320, 240, (192, 144))  # 03_pedestrian1's first box
+    assert starts_outside(Box(240, 100, 17, 20), 320, 240, (192, 144))  # its right side at 257
 
 
 def test_the_policy_run_keeps_the_daemon_defaults_and_the_other_turns_the_detector_off():
@@ -96,5 +133,5 @@ def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monke
     out, err = capsys.readouterr()
     assert code == 1
     assert "bad gimbal_angle: failed: no frame with a visible ground-truth target" in err
-    assert "| good | gimbal_angle | 50.0 % | 1.00 / 2.00 | 100.0 % | 1.00 / 2.00 |" in out
+    assert "| good | gimbal_angle | 50.0 % | 1.00 / 2.00 |  | 100.0 % | 1.00 / 2.00 |  |" in out
     assert "| bad |" not in out

@@ -502,20 +502,18 @@ class TrackRun:
             logger.warning("detection request %d unanswered after %.1f s; re-sending", self.pending[0],
                            now - self.pending[2])
             self.pending = None
-        if self.state != TrackState.TRACKING:
-            if self.paused or not self.acquisition.due(now):
-                return
-            self._next_id += 1
+        tracking = self.state == TrackState.TRACKING
+        if not (self.verification.due(now) if tracking else not self.paused and self.acquisition.due(now)):
+            return
+        self._next_id += 1
+        if tracking:
+            request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
+                                       learn=self.trusted)
+        else:
             request = DetectionRequest(
                 self._next_id, ACQUIRE, self.last_box, self.acquisition.lost_for(now),
                 self.acquisition.full_frame(self.last_box is not None), self.target_id, self.trusted,
                 exclude=self._refused, reach_px=self.reach(now), placed=self.placed)
-        else:
-            if not self.verification.due(now):
-                return
-            self._next_id += 1
-            request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
-                                       learn=self.trusted)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 

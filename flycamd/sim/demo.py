@@ -7,12 +7,14 @@ an in-process pipeline (the daemon's tracker-run loop, `TrackRun`, without a det
 control loop; used by tests).
 It returns, and with `echo=True` prints, the centring error: the distance between the ground-truth
 target centre and the viewport centre, in pixels of the viewport (mean, p95), and the fraction of
-frames where the target's centre stayed inside the viewport.
+frames where the target's centre stayed inside the viewport; through the daemon, on a clip with frames
+where the target is absent, also the fraction of those on which the daemon published a box.
 """
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import logging
 import math
 import queue
@@ -50,14 +52,20 @@ class CentringResult:
     p95_error_px: float
     mean_error_deg: float
     p95_error_deg: float
+    absent_frames: int = 0  # output frames whose clip frame has no visible target
+    absent_boxed: float | None = None  # of those, the fraction with a published box (None: not known)
 
     def summary(self) -> str:
         """One line for the console."""
-        return (
+        line = (
             f"closed loop ({self.mode}): {self.frames} frames, target inside the view on "
             f"{100 * self.inside_fraction:.1f}%, centring error mean {self.mean_error_px:.1f} px "
             f"({self.mean_error_deg:.2f} deg), p95 {self.p95_error_px:.1f} px ({self.p95_error_deg:.2f} deg)"
         )
+        if self.absent_frames and self.absent_boxed is not None:
+            line += (f"; a box on {100 * self.absent_boxed:.1f}% of the {self.absent_frames} frames "
+                     "without the target")
+        return line
 
 
 def free_udp_port() -> int:
@@ -73,14 +81,29 @@ def read_otb_ground_truth(path: Path) -> list[Box | None]:
 
 
 def centring(
-    mode: str, camera_log: list[tuple], gt: list[Box | None], view: tuple[int, int], focal_px: float
+    mode: str,
+    camera_log: list[tuple],
+    gt: Sequence[Box | None],
+    view: tuple[int, int],
+    focal_px: float,
+    boxed: dict[int, bool] | None = None,
 ) -> CentringResult:
-    """Centring statistics from the virtual camera's per-frame log and the clip's ground truth."""
+    """Centring statistics from the virtual camera's per-frame log and the clip's ground truth.
+
+    `boxed`: per output frame, whether the daemon published a box on it (its track log); frames it has
+    no row for (dropped) are left out of the fraction of absent frames with a box."""
     w, h = view
     errors, inside = [], 0
-    for _, _, clip_frame, x0, y0, _, _ in camera_log:
-        box = gt[clip_frame - 1] if clip_frame - 1 < len(gt) else None
+    absent = absent_known = absent_boxed = 0
+    for frame, _, clip_frame, x0, y0, _, _ in camera_log:
+        if not 0 < clip_frame <= len(gt):
+            continue
+        box = gt[clip_frame - 1]
         if box is None:
+            absent += 1
+            if boxed is not None and frame in boxed:
+                absent_known += 1
+                absent_boxed += int(boxed[frame])
             continue
         cx, cy = box.centre()
         u, v = cx - x0, cy - y0
@@ -98,6 +121,8 @@ def centring(
         float(np.percentile(arr, 95)),
         float(deg.mean()),
         float(np.percentile(deg, 95)),
+        absent,
+        absent_boxed / absent_known if absent_known else None,
     )
 
 
@@ -163,7 +188,7 @@ def run_closed_loop_demo(
     *,
     mode: str = "gimbal_rate",
     clip: str | Path | None = None,
-    ground_truth: str | Path | None = None,
+    ground_truth: str | Path | Sequence[Box | None] | None = None,
     init_box: Box | None = None,
     view: tuple[int, int] = (480, 270),
     hfov_deg: float = 30.0,
@@ -181,9 +206,11 @@ def run_closed_loop_demo(
 ) -> CentringResult:
     """Close the loop on a clip (default: the synthetic scene) and measure the centring error.
 
-    `clip` is an OTB-style sequence folder (with `img/` and `groundtruth_rect.txt`) or None for the
-    synthetic world (flycamd.sim.world). The tracker starts on the ground-truth box of the first frame
-    (or `init_box`).
+    `clip` is an OTB-style sequence folder (with `img/` and `groundtruth_rect.txt`), a folder of images
+    or a video file (with `ground_truth`), or None for the synthetic world (flycamd.sim.world).
+    `ground_truth`: an OTB-format file, or the boxes themselves (0-based pixels of the clip, one per
+    frame, None where the target is absent); default: the folder's `groundtruth_rect.txt`. The tracker
+    starts on the ground-truth box of the first frame (or `init_box`).
     `start_centred` points the gimbal at the target at the start (default: only for the synthetic scene,
     whose target starts off-centre); otherwise the gimbal starts at 0/0 and must first pull it in.
     `daemon_args` are extra `flycamd run` options (e.g. --track-log, --record) when `use_daemon`.
@@ -201,10 +228,14 @@ def run_closed_loop_demo(
     else:
         seq = Path(clip)
         path = str(seq / "img") if (seq / "img").is_dir() else str(seq)
-        gt = read_otb_ground_truth(Path(ground_truth) if ground_truth else seq / "groundtruth_rect.txt")
+        if ground_truth is None or isinstance(ground_truth, (str, Path)):
+            gt = read_otb_ground_truth(Path(ground_truth or seq / "groundtruth_rect.txt"))
+        else:
+            gt = list(ground_truth)
     cam_port = free_udp_port()
     focal = (view[0] / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     pitch0 = yaw0 = 0.0
+    boxed: dict[int, bool] | None = None
     if start_centred if start_centred is not None else clip is None:
         src_w, src_h = _source_size(path)
         cx, cy = next(b for b in gt if b is not None).centre()
@@ -222,7 +253,7 @@ def run_closed_loop_demo(
     ) as sim:
         mav = MavlinkSettings(connection=sim.address, profile=profile, tracking_status_rate_hz=2.0)
         if use_daemon:
-            log = _run_daemon(
+            log, boxed = _run_daemon(
                 path,
                 cam_port,
                 view,
@@ -256,7 +287,7 @@ def run_closed_loop_demo(
                 log, focal = camera.log, camera.focal_px
             finally:
                 camera.close()
-    result = centring(mode, log, gt, view, focal)
+    result = centring(mode, log, gt, view, focal, boxed)
     if echo:
         print(result.summary())
     return result
@@ -316,13 +347,19 @@ def _run_daemon(
     pointing0: tuple[float, float],
     daemon_args: Sequence[str] = (),
     policy: bool = False,
-) -> list[tuple]:
+) -> tuple[list[tuple], dict[int, bool]]:
     """Run `flycamd run` with a virtualcam source and control enabled (`demo_config`); the camera log it
-    wrote."""
+    wrote, and per frame of its track log whether it published a box."""
     import yaml
 
     with tempfile.TemporaryDirectory(prefix="flycamd-demo-") as tmp:
         log_path = Path(tmp) / "camera.csv"
+        args = list(daemon_args)
+        if "--track-log" in args[:-1]:
+            track_path = Path(args[args.index("--track-log") + 1])
+        else:
+            track_path = Path(tmp) / "track.csv"
+            args += ["--track-log", str(track_path)]
         spec = (
             f"virtualcam:{path}?view={view[0]}x{view[1]}&hfov_deg={hfov_deg}&fps={fps}"
             f"&attitude=udpin:127.0.0.1:{cam_port}&log={log_path}"
@@ -339,7 +376,7 @@ def _run_daemon(
         cfg = demo_config(spec, tracker, rel, control, mav, policy)
         cfg_path = Path(tmp) / "demo.yaml"
         cfg_path.write_text(yaml.safe_dump(cfg))
-        cmd = [sys.executable, "-m", "flycamd", "run", "--config", str(cfg_path), *daemon_args]
+        cmd = [sys.executable, "-m", "flycamd", "run", "--config", str(cfg_path), *args]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             _, err = proc.communicate(timeout=max_s)
@@ -357,7 +394,17 @@ def _run_daemon(
                 (int(f[0]), float(f[1]), int(f[2]), float(f[3]), float(f[4]), float(f[5]), float(f[6]))
             )
         starts = [i for i, r in enumerate(rows) if r[0] == 1]
-        return rows[starts[-1] :] if starts else rows  # the run itself, not the supervisor's probe
+        run = rows[starts[-1] :] if starts else rows  # the run itself, not the supervisor's probe
+        return run, read_boxed(track_path)
+
+
+def read_boxed(path: Path) -> dict[int, bool]:
+    """Per frame of a daemon track log (`--track-log`), whether it published a box (an empty dict for a
+    missing log: the daemon never got to track)."""
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as f:
+        return {int(row["frame"]): row["x"] != "" and row["ok"] == "1" for row in csv.DictReader(f)}
 
 
 def main(argv: list[str] | None = None) -> int:
