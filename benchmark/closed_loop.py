@@ -4,10 +4,12 @@ For each clip and each control mode, the real `flycamd run` tracks a view cut fr
 simulated gimbal points (`flycamd.sim`: a fake autopilot speaking real MAVLink on 127.0.0.1, a virtual
 camera), played in real time at the clip's frame rate (a suite's `fps`), with the target selected on
 its first frame as a ground station would. The view is 480x270 with a 30 deg horizontal field of view
-where the clip holds it (`VIEW`), else `SMALL_VIEW` of the clip's size (a 320x240 clip: 192x144), and
-the gimbal starts at 0/0 unless the target's first box lies outside that centred view (then it starts
-on the target). Each clip runs twice: with the tracker alone (the detector neither checks nor
-re-acquires) and with the daemon's own policy (the default config: checks, absence, re-acquisition).
+where the clip holds it (`VIEW`), else `SMALL_VIEW` of the clip's size (a 320x240 clip: 192x144); the
+gimbal's range ends where the view reaches the clip's edge (the camera never looks past what the
+recording holds), and it starts at 0/0 unless the target's first box lies outside that centred view
+(then as near the target as it goes). Each clip runs twice: with the tracker alone (the detector
+neither checks nor re-acquires) and with the daemon's own policy (the default config: checks, absence,
+re-acquisition).
 Printed per run: the fraction of frames with a visible target whose centre lies inside the view, the
 centring error (distance of the ground-truth centre from the view's centre) and, on clips where the
 target is absent on some frames, the fraction of those on which the daemon published a box. Clips
@@ -103,6 +105,7 @@ def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
         policy=policy,
         max_s=clip.n_frames / float(clip.fps) + SETUP_S,
         start_centred=starts_outside(first, clip.width, clip.height, view),
+        within_clip=True,
         echo=False,
     )
 

@@ -8,7 +8,7 @@ import pytest
 
 from flycamd.core import Box
 from flycamd.daemon.tracklog import TRACK_LOG_COLUMNS
-from flycamd.sim.demo import centring, read_boxed, read_otb_ground_truth, run_closed_loop_demo
+from flycamd.sim.demo import centring, clip_range, read_boxed, read_otb_ground_truth, run_closed_loop_demo
 
 VIEW = (480, 270)
 HFOV = 30.0
@@ -75,3 +75,12 @@ def test_read_boxed_from_a_track_log(tmp_path):
     )
     assert read_boxed(path) == {1: True, 2: False, 3: False}
     assert read_boxed(tmp_path / "missing.csv") == {}
+
+
+def test_the_gimbal_range_that_keeps_the_view_inside_the_clip():
+    focal = 96 / math.tan(math.radians(15.0))  # a 192 px wide view, 30 deg
+    pitch, yaw = clip_range((320, 240), (192, 144), focal)
+    assert yaw == pytest.approx((-10.128, 10.128), abs=1e-3)  # atan(64 / 358.3): (320 - 192) / 2 each way
+    assert pitch == pytest.approx((-7.630, 7.630), abs=1e-3)  # atan(48 / 358.3)
+    pitch, yaw = clip_range((480, 640), (480, 270), 895.7)  # Human3: as wide as the view
+    assert yaw == (0.0, 0.0) and pitch == pytest.approx((-11.670, 11.670), abs=1e-3)  # atan(185 / 895.7)

@@ -203,6 +203,7 @@ def run_closed_loop_demo(
     echo: bool = True,
     daemon_args: Sequence[str] = (),
     policy: bool = False,
+    within_clip: bool = False,
 ) -> CentringResult:
     """Close the loop on a clip (default: the synthetic scene) and measure the centring error.
 
@@ -216,6 +217,8 @@ def run_closed_loop_demo(
     `daemon_args` are extra `flycamd run` options (e.g. --track-log, --record) when `use_daemon`.
     `policy` (with `use_daemon`): the daemon's own detector and re-initialisation policy, as configured
     by default (checks, absence, re-acquisition); otherwise the tracker alone follows the selection.
+    `within_clip`: the fake gimbal's range ends where the view reaches the clip's edge (`clip_range`),
+    so the camera never looks past what the recording holds (otherwise its edge pixels, stretched).
     """
     if policy and not use_daemon:
         raise ValueError("policy=True needs use_daemon=True: the in-process rig runs no detector")
@@ -236,10 +239,17 @@ def run_closed_loop_demo(
     focal = (view[0] / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     pitch0 = yaw0 = 0.0
     boxed: dict[int, bool] | None = None
+    ranges: dict[str, tuple[float, float]] = {}
+    if within_clip and clip is not None:
+        pitch_range, yaw_range = clip_range(_source_size(path), view, focal)
+        ranges = {"pitch_range_deg": pitch_range, "yaw_range_deg": yaw_range}
     if start_centred if start_centred is not None else clip is None:
         src_w, src_h = _source_size(path)
         cx, cy = next(b for b in gt if b is not None).centre()
         yaw0, pitch0 = math.atan((cx - src_w / 2) / focal), -math.atan((cy - src_h / 2) / focal)
+        if ranges:  # as near the target as the gimbal goes
+            pitch0 = _clamp(pitch0, ranges["pitch_range_deg"])
+            yaw0 = _clamp(yaw0, ranges["yaw_range_deg"])
     base = control or ControlSettings()
     control_cfg = replace(base, enabled=True, mode=mode, camera=CameraModelSettings(hfov_deg=hfov_deg))
     with FakeAutopilot(
@@ -249,6 +259,7 @@ def run_closed_loop_demo(
             guided=True,
             initial_pitch_deg=math.degrees(pitch0),
             initial_yaw_deg=math.degrees(yaw0),
+            **ranges,
         )
     ) as sim:
         mav = MavlinkSettings(connection=sim.address, profile=profile, tracking_status_rate_hz=2.0)
@@ -291,6 +302,21 @@ def run_closed_loop_demo(
     if echo:
         print(result.summary())
     return result
+
+
+def clip_range(
+    source: tuple[int, int], view: tuple[int, int], focal_px: float
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(pitch, yaw) ranges in degrees of a gimbal whose `view` (focal length `focal_px`) stays inside a
+    `source`-sized clip: the view's edge meets the clip's at either end."""
+    (src_w, src_h), (w, h) = source, view
+    yaw = math.degrees(math.atan(max(0.0, src_w - w) / 2.0 / focal_px))
+    pitch = math.degrees(math.atan(max(0.0, src_h - h) / 2.0 / focal_px))
+    return (-pitch, pitch), (-yaw, yaw)
+
+
+def _clamp(angle_rad: float, range_deg: tuple[float, float]) -> float:
+    return min(max(angle_rad, math.radians(range_deg[0])), math.radians(range_deg[1]))
 
 
 def _source_size(path: str) -> tuple[int, int]:
