@@ -111,8 +111,8 @@ def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
 
 
 def _absent(result: Any) -> str:
-    boxed = getattr(result, "absent_boxed", None)
-    return "" if not getattr(result, "absent_frames", 0) or boxed is None else f"{100 * boxed:.1f} %"
+    known = result.absent_frames and result.absent_boxed is not None
+    return f"{100 * result.absent_boxed:.1f} %" if known else ""
 
 
 def _cells(result: Any) -> str:
@@ -121,7 +121,7 @@ def _cells(result: Any) -> str:
 
 
 def _mean_absent(results: list[Any]) -> str:
-    known = [r.absent_boxed for r in results if getattr(r, "absent_frames", 0) and r.absent_boxed is not None]
+    known = [r.absent_boxed for r in results if r.absent_frames and r.absent_boxed is not None]
     return f"{100 * sum(known) / len(known):.1f} %" if known else ""
 
 
