@@ -88,7 +88,7 @@ def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
     """One closed-loop run of the real daemon on `clip`."""
     from flycamd.sim.demo import run_closed_loop_demo
 
-    gt = [g.box if g.has_object and g.box is not None and g.box.area > 0 else None for g in clip.ground_truth]
+    gt = [g.box if g.has_object else None for g in clip.ground_truth]  # a visible frame has a box
     first = next((b for b in gt if b is not None), None)
     if first is None:
         raise ValueError("no frame with a visible ground-truth target")

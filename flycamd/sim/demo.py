@@ -240,11 +240,13 @@ def run_closed_loop_demo(
     pitch0 = yaw0 = 0.0
     boxed: dict[int, bool] | None = None
     ranges: dict[str, tuple[float, float]] = {}
-    if within_clip and clip is not None:
-        pitch_range, yaw_range = clip_range(_source_size(path), view, focal)
+    limited = within_clip and clip is not None
+    centred = start_centred if start_centred is not None else clip is None
+    src_w, src_h = _source_size(path) if limited or centred else (0, 0)  # one opening of the clip
+    if limited:
+        pitch_range, yaw_range = clip_range((src_w, src_h), view, focal)
         ranges = {"pitch_range_deg": pitch_range, "yaw_range_deg": yaw_range}
-    if start_centred if start_centred is not None else clip is None:
-        src_w, src_h = _source_size(path)
+    if centred:
         cx, cy = next(b for b in gt if b is not None).centre()
         yaw0, pitch0 = math.atan((cx - src_w / 2) / focal), -math.atan((cy - src_h / 2) / focal)
         if ranges:  # as near the target as the gimbal goes
