@@ -444,3 +444,42 @@ def test_a_check_finding_the_track_unlike_and_the_detection_like_the_target_move
     s = step(k + 1)
     assert s.event == "verify:moved" and run.tracker is not tracker
     assert s.result.box.iou(moved) > 0.5
+
+
+@pytest.mark.parametrize("confirmed", [False, True])
+def test_a_track_the_detector_never_confirmed_is_lost_when_it_finds_someone_else_beside_it(
+        models_dir, confirmed: bool) -> None:
+    # The target is selected on frame 1 and hidden from frame 2 on (a skier behind a tree just after the
+    # tap): NanoTrack goes on on the background, and the template, calibrating on it, gives no evidence.
+    background = _background()
+    frames = {1: _with_target(background, TARGET), **{k: background.copy() for k in range(2, 31)}}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.2)
+    run.verification.seen = confirmed
+    run.start(1, frames[1], TARGET)
+    run.finish(1, None)
+    advance, check = _checks(run, link, step, now)
+    someone = Box(20, 20, 24, 48)  # a person elsewhere, of the target's size
+    events, answered = {}, set()
+    for k in range(2, 31):
+        request = link.posted[-1] if link.posted else None
+        if request is not None and request.purpose == VERIFY and request.request_id not in answered:
+            answered.add(request.request_id)
+            s, _ = check(k, someone)
+        else:
+            s = advance(k)
+        events[k] = s.event
+        if not confirmed and k >= 19:
+            assert s.state == TrackState.LOST and (s.result is None or s.result.box is None)
+        else:
+            assert s.state == TrackState.TRACKING and s.result.has_hypothesis
+    # Checks are asked every 0.2 s at 25 fps: on frames 6, 12 and 18 (0.20, 0.44, 0.68 s), answered on
+    # the next frame. The third answer comes 0.48 s after the first, past absence_span_s (0.3 s).
+    checked = {k: e for k, e in events.items() if e}
+    if confirmed:  # someone else beside a confirmed track is a look-alike, whatever the count
+        assert checked == {7: "verify:lookalike", 13: "verify:lookalike", 19: "verify:lookalike",
+                           25: "verify:lookalike"}
+        return
+    assert checked == {7: "verify:lookalike", 13: "verify:lookalike", 19: "verify:unconfirmed"}
+    # The search starts where the target was selected, with its shape, not on the track's last box.
+    acquire = [r for r in link.posted if r.purpose == ACQUIRE]
+    assert acquire and acquire[0].box == TARGET

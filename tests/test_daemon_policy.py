@@ -88,6 +88,34 @@ def test_verification_keeps_confident_tracks_through_misses_and_ignores_lookalik
     assert v.judge(beside, 0.9, track, 0.2).action == REINIT
 
 
+def test_someone_else_found_beside_a_track_never_confirmed_means_the_track_is_not_on_the_target() -> None:
+    v = Verification(_reinit(absence_checks=2, absence_span_s=0.3, disagree_conf=0.5, verify_interval_s=0.6))
+    track, other = Box(100, 100, 20, 50), Box(160, 100, 20, 50)  # apart: IoU 0
+    v.reset(0.0)
+    assert not v.seen  # a person's selection the detector has not confirmed yet
+    # The first sighting of someone else is only counted; a miss in between changes nothing.
+    assert v.judge(other, 0.9, track, 0.9, Evidence(now=0.6)).event == "verify:lookalike"
+    assert v.judge(None, 0.0, track, 0.9, Evidence(now=0.7)).event == "verify:miss"
+    # Two sightings 0.1 s apart do not span absence_span_s; 0.6 s after the first they do: lost.
+    assert v.judge(other, 0.9, track, 0.9, Evidence(now=0.7)).event == "verify:lookalike"
+    lost = v.judge(other, 0.9, track, 0.9, Evidence(now=1.2))
+    assert (lost.action, lost.event) == (LOSE, "verify:unconfirmed")
+    # Not counted: an unsure detection, a track the template vouches for, a target the detector confirmed.
+    v.reset(0.0)
+    for now in (0.6, 1.2, 1.8):
+        assert v.judge(other, 0.4, track, 0.9, Evidence(now=now)).action == KEEP
+        assert v.judge(other, 0.9, track, 0.9, Evidence(track_unlike=False, now=now)).action == KEEP
+    assert v.others == 0
+    assert v.judge(track, 0.9, track, 0.9, Evidence(now=2.4)).event == "verify:agree" and v.seen
+    for now in (3.0, 3.6, 4.2):
+        assert v.judge(other, 0.9, track, 0.9, Evidence(now=now)).event == "verify:lookalike"
+    # A new track starts the count afresh.
+    v.seen = False
+    v.judge(other, 0.9, track, 0.9, Evidence(now=5.0))
+    v.reset(5.0)
+    assert v.judge(other, 0.9, track, 0.9, Evidence(now=6.0)).action == KEEP
+
+
 def test_an_unsure_tracker_off_its_target_is_reinitialised_at_the_first_check() -> None:
     v = Verification(_reinit(verify_failures=2, disagree_conf=0.5, unsure_score=0.9,
                              appearance_max_distance=0.45))

@@ -174,7 +174,11 @@ class Verification:
     towards absence only once the detector has confirmed this target (`seen`): a target too small for
     the detector is missed all the time, and that says nothing about whether it is there. A detection
     that does not overlap the track is a look-alike and never re-initialises it: a track that has left
-    its target is caught by the misses around it instead.
+    its target is caught by the misses around it instead. Except before the detector has confirmed the
+    target: then `absence_checks` confident detections of someone else near the track (spanning
+    `absence_span_s`), while the template does not vouch for the track, mean that the detector sees
+    people of this size here but not on the track, which is not on a person (a target hidden just
+    after its selection, before its look was learnt): lost (`verify:unconfirmed`).
     """
 
     def __init__(self, settings: ReinitSettings) -> None:
@@ -184,6 +188,8 @@ class Verification:
         self.misses = 0
         self.first_miss_ts: float | None = None
         self.seen = False  # the detector has confirmed this target at least once: its misses mean something
+        self.others = 0  # detections of someone else near a track the detector never confirmed
+        self.first_other_ts: float | None = None
         self.counted_ts = 0.0  # when a disagreement last counted: at most one per interval
         # The least area ratio track / detection over this track's agreeing checks: how the detector
         # frames this target against the tracker's box (None: no check yet on a person's selection).
@@ -228,7 +234,7 @@ class Verification:
 
     def reset(self, now: float) -> None:
         """A fresh track: counts cleared, first check after one interval."""
-        self.disagreements = self.misses = 0
+        self.disagreements = self.misses = self.others = 0
         self.counted_ts = now
         self.schedule(now)
 
@@ -298,6 +304,8 @@ class Verification:
         lookalike = iou <= 0.0 and not moved
         if target_conf < self.s.disagree_conf or lookalike:
             self.disagreements = 0
+            if lookalike and target_conf >= self.s.disagree_conf and self._unconfirmed(track_unlike, now):
+                return Verdict(LOSE, "verify:unconfirmed")
             return Verdict(KEEP, "verify:lookalike")
         unsure = score is not None and score < self.s.unsure_score and track_unlike is not False
         told_apart = track_unlike is True and target_unlike is False
@@ -319,6 +327,21 @@ class Verification:
             return Verdict(KEEP, "verify:disagree")
         self.disagreements = 0
         return Verdict(REINIT, "verify:disagree")
+
+    def _unconfirmed(self, track_unlike: bool | None, now: float | None) -> bool:
+        """Someone else was found near a track the detector never confirmed: True once that happened
+        `absence_checks` times over `absence_span_s` while the template does not vouch for the track."""
+        if self.seen or track_unlike is False:
+            return False
+        self.others += 1
+        if self.others == 1:
+            self.first_other_ts = now
+        spanned = (now is None or self.first_other_ts is None
+                   or now - self.first_other_ts >= self.s.absence_span_s)
+        if self.others < self.s.absence_checks or not spanned:
+            return False
+        self.others = 0
+        return True
 
 
 def hs_histogram(hsv: np.ndarray) -> np.ndarray:
