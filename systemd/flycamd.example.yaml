@@ -70,7 +70,7 @@ reinit:
   confident_score: 1.0
   # a tracker score below this means the tracker is unsure of its box: a check whose detection passes the target's colour check where the track fails it then re-initialises at once (NanoTrack's score stays above 0.9 on background but drops when a fast target slips out; 0: never unsure). With reinit.patch_check the same check also re-initialises at once, whatever the score, when the template finds the track unlike the target and the detection like it (>= 0.0; <= 1.0)
   unsure_score: 0.9
-  # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost (>= 1; <= 1000)
+  # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost; also checks finding someone else beside a track the detector never confirmed (verify:unconfirmed) (>= 1; <= 1000)
   absence_checks: 2
   # those checks must span at least this many seconds (checks asked for at once land on nearly the same frame, and a detector that misses a person on one misses them on the next); not when the target was leaving at the frame's edge (>= 0.0; <= 60.0)
   absence_span_s: 0.3

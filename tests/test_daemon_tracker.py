@@ -144,25 +144,29 @@ def test_verification_reinitialises_on_confident_disagreement_ignores_lookalikes
     )
     _feed(ring, frames, 1)
     assert loop.step(0.5).state == TrackState.TRACKING
+    _feed(ring, frames, 2)
+    _answer(loop, ring, VERIFY, 2, gt[2])  # the detector confirms the selected target
+    assert loop.step(0.5).state == TrackState.TRACKING
     elsewhere = Box(10, 10, 20, 50)  # a look-alike far from the track: never taken while tracked
-    for i in (2, 3, 4):
+    for i in (3, 4, 5):
         _feed(ring, frames, i)
         _answer(loop, ring, VERIFY, i, elsewhere)
-        assert loop.step(0.5).box.iou(elsewhere) == 0.0
+        record = loop.step(0.5)
+        assert record.state == TrackState.TRACKING and record.box.iou(elsewhere) == 0.0
     def beside(i: int) -> Box:  # overlapping the track but off it: the tracker drifted
         return Box(gt[i].x + 0.6 * gt[i].w, gt[i].y, gt[i].w, gt[i].h)
-    _feed(ring, frames, 5)
-    _answer(loop, ring, VERIFY, 5, beside(5))
-    assert loop.step(0.5).box != beside(5)  # one disagreement is tolerated
     _feed(ring, frames, 6)
-    _answer(loop, ring, VERIFY, 6, gt[6])  # an agreeing check resets the count
+    _answer(loop, ring, VERIFY, 6, beside(6))
+    assert loop.step(0.5).box != beside(6)  # one disagreement is tolerated
+    _feed(ring, frames, 7)
+    _answer(loop, ring, VERIFY, 7, gt[7])  # an agreeing check resets the count
     loop.step(0.5)
-    for i in (7, 8):
+    for i in (8, 9):
         _feed(ring, frames, i)
         _answer(loop, ring, VERIFY, i, beside(i))
         record = loop.step(0.5)
-    assert record.state == TrackState.TRACKING and record.box.iou(beside(8)) > 0.999  # init on frame 8
-    for i in (9, 10):  # csrt reports no score: two checks without the target, on a box that no
+    assert record.state == TrackState.TRACKING and record.box.iou(beside(9)) > 0.999  # init on frame 9
+    for i in (10, 11):  # csrt reports no score: two checks without the target, on a box that no
         _feed(ring, frames, i)  # longer looks like it (appearance distance 0.9), are an absence
         _answer(loop, ring, VERIFY, i, None, track_distance=0.9)
         record = loop.step(0.5)

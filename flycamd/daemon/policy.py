@@ -6,7 +6,8 @@
 - `Verification`: when to ask the detector to check a track, and what its answer means: a detector
   miss never ends a confident track; only a confident detection that disagrees re-initialises (or one
   inside a box that has swollen around it); a sustained, detector-confirmed absence (several misses
-  while the tracker is not confident) loses it.
+  while the tracker is not confident) loses it, and so do several detections of someone else beside a
+  track the detector never confirmed.
 - `PatchTemplate`: does the tracked box still look like the target (grey-level views, self-calibrated)?
 - `CatchUp`: initialise on the (old) frame a detection answers for and fast-forward to the newest.
 

@@ -217,7 +217,8 @@ class ReinitSettings:
     absence_checks: int = opt(
         2,
         "consecutive checks finding no target near the track (while the tracker is not confident, or "
-        "reports no score) before the target counts as absent and is lost",
+        "reports no score) before the target counts as absent and is lost; also checks finding someone "
+        "else beside a track the detector never confirmed (verify:unconfirmed)",
         min=1,
         max=1000,
     )
