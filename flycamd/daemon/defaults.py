@@ -1,7 +1,7 @@
 """The default tracker and detector, chosen by measurement, with a model-free fallback.
 
 `tracker.name: auto` and `detector.name: auto` (the defaults) mean the best pair measured with the
-benchmark's pipeline protocol on ../shared/data (README, "Choosing the defaults"): NanoTrack + YOLOX,
+benchmark's pipeline protocol on ../shared/data (README, "Which pair is the default"): NanoTrack + YOLOX,
 whose model files `models/manifest.yaml` lists. Where a file is missing, the daemon says so in one line,
 with the command that fetches it, and uses the best pair that needs no model file (CSRT + HOG).
 A name given explicitly is never replaced: a missing model file then stops the daemon as before.
