@@ -71,8 +71,9 @@ def write_copy(kind: str, clip, folder: Path) -> bool:  # noqa: ANN001
     shutil.rmtree(partial, ignore_errors=True)  # an interrupted earlier copy
     (partial / "img").mkdir(parents=True)
     rows: list[str] = [""] * clip.n_frames
+    digits = max(4, len(str(clip.n_frames)))  # names that sort in frame order
     for number, frame, gt in variant(kind, clip):
-        path = partial / "img" / f"{number:04d}.jpg"
+        path = partial / "img" / f"{number:0{digits}d}.jpg"
         if not cv2.imwrite(str(path), frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]):
             raise OSError(f"{path}: could not write the frame")
         rows[number - 1] = otb_row(gt)
