@@ -15,7 +15,6 @@ took to lock on (first frame with IoU >= T_iou after the first visible frame, in
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import logging
 import math
@@ -48,13 +47,13 @@ def write_lossless(frames: Any, fps: float, path: Path) -> None:
 
 def read_track_log(path: Path, n_frames: int) -> list[TrackResult]:
     """Per frame 1..n the daemon's published result: its own record, or the last one before it."""
+    from flycamd.daemon.tracklog import read_track_log as read_rows
+    from flycamd.daemon.tracklog import row_box
+
     records: dict[int, TrackResult] = {}
-    with open(path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            box = None
-            if row["x"] not in ("", None) and row["ok"] in ("1", "True", "true"):
-                box = Box(float(row["x"]), float(row["y"]), float(row["w"]), float(row["h"]))
-            records[int(row["frame"])] = TrackResult(box, box is not None)
+    for row in read_rows(path):
+        box = row_box(row)
+        records[int(row["frame"])] = TrackResult(box, box is not None)
     out, last = [], TrackResult.failure()
     for k in range(1, n_frames + 1):
         last = records.get(k, last)

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from flycamd.core import TrackRecord
+from flycamd.core import Box, TrackRecord
 
 logger = logging.getLogger(__name__)
 
@@ -115,3 +115,10 @@ def read_track_log(path: str | Path) -> list[dict[str, str]]:
     """The rows of a track log as dicts (for the demo and tests)."""
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def row_box(row: dict[str, str]) -> Box | None:
+    """The box a track-log row published (`record_row`'s inverse), or None: no box, or not ok."""
+    if not row.get("x") or row.get("ok") != "1":
+        return None
+    return Box(float(row["x"]), float(row["y"]), float(row["w"]), float(row["h"]))

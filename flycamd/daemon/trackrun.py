@@ -441,17 +441,14 @@ class TrackRun:
             self.fit = self.verification.refit(answer.target, answer.confidence, tracked)
         self.verification.schedule(self.clock(), soon=self.verification.misses > 0)
         self._event = verdict.event
-        if verdict.event == "verify:unconfirmed":
-            # The track was never on the target: the target was last known where it was placed (the
-            # selection), with that shape; the track's motion was not the target's.
-            logger.info("frame %d: the detector never found the target on the track: absent", index)
-            self.last_box = self.placed if self.placed is not None else self.last_box
-            self.motion.clear()
-            self._hide()
-            self._event = verdict.event
-            return TrackResult(None, False)
         if verdict.action == LOSE:
-            logger.info("frame %d: the detector confirms the target's absence: lost", index)
+            logger.info("frame %d: the detector confirms the target's absence (%s): lost", index,
+                        verdict.event)
+            if verdict.event == "verify:unconfirmed" and self.placed is not None:
+                # The track was never on the target: the target was last known where it was placed (the
+                # selection), with that shape; the track's motion was not the target's.
+                self.last_box = self.placed
+                self.motion.clear()
             self._hide()
             self._event = verdict.event
             return TrackResult(None, False)

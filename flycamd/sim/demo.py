@@ -14,7 +14,6 @@ where the target is absent, also the fraction of those on which the daemon publi
 from __future__ import annotations
 
 import contextlib
-import csv
 import logging
 import math
 import queue
@@ -429,10 +428,11 @@ def _run_daemon(
 def read_boxed(path: Path) -> dict[int, bool]:
     """Per frame of a daemon track log (`--track-log`), whether it published a box (an empty dict for a
     missing log: the daemon never got to track)."""
+    from flycamd.daemon.tracklog import read_track_log, row_box
+
     if not path.is_file():
         return {}
-    with path.open(newline="") as f:
-        return {int(row["frame"]): row["x"] != "" and row["ok"] == "1" for row in csv.DictReader(f)}
+    return {int(row["frame"]): row_box(row) is not None for row in read_track_log(path)}
 
 
 def main(argv: list[str] | None = None) -> int:
