@@ -1,13 +1,16 @@
 """Soak benchmark: the whole daemon for a long run (scaled down), resource use sampled, growth printed.
 
-`python -m flycamd.daemon.soak [--minutes 3] [--speed 4] [--sample-s 10] [--mode gimbal_rate]`
+`python -m flycamd.daemon.soak [--minutes 3] [--speed 4] [--sample-s 10] [--mode gimbal_rate]
+[--tracker NAME] [--detector NAME]`
 
 Runs `flycamd run` on the looping synthetic clip played at `--speed` times its 30 fps (one hour of
-flight in 15 minutes at 4x), with the detector verifying every 0.5 s and control enabled against the
-fake autopilot (real MAVLink over UDP, through the supervisor's relay). Every `--sample-s` it reads,
-for the supervisor and each child, the resident memory, open file descriptors and threads from /proc,
-and at the end prints a table: first sample after the warm-up, last sample, growth, and growth per
-hour of run time. Also the number of control state transitions and restarts seen in the run.
+flight in 15 minutes at 4x), with the daemon's default tracker and detector (`tracker.name` /
+`detector.name` `auto`, or the ones named), the detector verifying every 0.5 s and control enabled
+against the fake autopilot (real MAVLink over UDP, through the supervisor's relay). Every `--sample-s`
+it reads, for the supervisor and each child, the resident memory, open file descriptors and threads
+from /proc, and at the end prints a table: first sample after the warm-up, last sample, growth, and
+growth per hour of run time. Also what ran, and the number of control state transitions and restarts
+seen in the run.
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ def _metrics(port: int) -> str:
         return resp.read().decode()
 
 
-def run_soak(minutes: float, speed: float, sample_s: float, mode: str) -> int:
+def run_soak(minutes: float, speed: float, sample_s: float, mode: str, tracker: str = "auto",
+             detector: str = "auto") -> int:
     """Run the soak; prints the table; exit code 0 (1 if the daemon died)."""
     from flycamd.sim.autopilot import FakeAutopilot, SimSettings
 
@@ -58,7 +62,8 @@ def run_soak(minutes: float, speed: float, sample_s: float, mode: str) -> int:
     with FakeAutopilot(SimSettings()) as sim:
         cfg = {
             "source": {"spec": f"demo:width=640,height=360,frames=300,fps={fps:g}", "loop": True},
-            "tracker": {"name": "kcf"},
+            "tracker": {"name": tracker},
+            "detector": {"name": detector},
             "reinit": {"verify_interval_s": 0.5},
             "control": {"enabled": True, "mode": mode, "camera": {"hfov_deg": 60.0}},
             "mavlink": {"connection": sim.address},
@@ -96,8 +101,15 @@ def run_soak(minutes: float, speed: float, sample_s: float, mode: str) -> int:
             proc.terminate()
             code = proc.wait(10)
             log.close()
+    print(_resolved(tmp / "daemon.log"))
     _report(samples, health, metrics_text, minutes, speed)
     return 0 if code == 0 else 1
+
+
+def _resolved(log: Path) -> str:
+    """What the daemon ran (what `auto` chose), from its start-up line."""
+    m = re.search(r"pipeline running: (.*)$", log.read_text(errors="replace"), re.M)
+    return f"ran: {m.group(1)}" if m else f"(no 'pipeline running' line in {log})"
 
 
 def _report(samples: list, health: dict, metrics_text: str, minutes: float, speed: float) -> None:
@@ -129,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=4.0, help="playback speed of the 30 fps clip")
     ap.add_argument("--sample-s", type=float, default=10.0, help="sampling interval")
     ap.add_argument("--mode", default="gimbal_angle", choices=("gimbal_angle", "gimbal_rate", "vehicle_yaw"))
+    ap.add_argument("--tracker", default="auto", help="tracker.name (default: auto, the daemon's default)")
+    ap.add_argument("--detector", default="auto", help="detector.name (default: auto, the daemon's default)")
     args = ap.parse_args(argv)
-    return run_soak(args.minutes, args.speed, args.sample_s, args.mode)
+    return run_soak(args.minutes, args.speed, args.sample_s, args.mode, args.tracker, args.detector)
 
 
 if __name__ == "__main__":
