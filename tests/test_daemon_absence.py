@@ -483,3 +483,44 @@ def test_a_track_the_detector_never_confirmed_is_lost_when_it_finds_someone_else
     # The search starts where the target was selected, with its shape, not on the track's last box.
     acquire = [r for r in link.posted if r.purpose == ACQUIRE]
     assert acquire and acquire[0].box == TARGET
+
+
+def test_the_configured_initial_box_is_a_selection_as_the_ground_stations_is(models_dir) -> None:
+    # tracker.initial_box is the tap made before take-off: its requests carry a new target id, as a
+    # ground-station selection's do, so the detector will not re-acquire anyone for a target it never
+    # confirmed (the daemon had started the configured box as target 0, the one it acquires by itself,
+    # and re-acquired whoever came nearest after a loss; the pipeline protocol selects through the
+    # ground-station path, so the real daemon and its prediction differed).
+    from flycamd.core import Detection
+    from flycamd.daemon.detector import DetectionRequest, DetectorService
+
+    frames = {k: _with_target(_background(), TARGET) for k in range(1, 20)}
+    cfg = DaemonConfig()
+    for key, value in {"tracker.name": "nano", "reinit.verify_interval_s": 0.2}.items():
+        cfg = replace_path(cfg, key, value)
+    ids = {}
+    for how in ("initial_box", "ground station"):
+        now, link = [0.0], _Link()
+        rel = list(TARGET.to_relative(W, H))
+        run = TrackRun(cfg, frames.get, link, clock=lambda now=now: now[0],
+                       initial_box=rel if how == "initial_box" else None)
+        if how == "ground station":
+            run.select(("select", rel, 1))
+        for k in range(1, 12):
+            now[0] = (k - 1) / 25
+            run.finish(k, run.process(k, frames[k]).result)
+        assert run.state == TrackState.TRACKING and run.verification.seen is False
+        ids[how] = {r.target_id for r in link.posted}
+    assert ids == {"initial_box": {1}, "ground station": {1}}
+
+    class Someone:  # the detector's answer: a person beside where the target was
+        input_size = 416
+
+        def detect(self, image: np.ndarray) -> list:
+            return [Detection(Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h), 0, 0.9)]
+
+    frame = frames[1]
+    for target_id, found in ((1, None), (0, Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h))):
+        service = DetectorService(Someone(), cfg)
+        answer = service.answer(DetectionRequest(5, ACQUIRE, TARGET, 0.5, True, target_id), 12, frame, 0.5)
+        assert answer.target == found

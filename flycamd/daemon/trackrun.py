@@ -211,6 +211,7 @@ class TrackRun:
             # so initialise on frame 1 and catch up, as for a detection, while the store still holds it.
             box = Box.from_relative(*self.initial_box, width, height)
             self.initial_box = None
+            self._new_target()  # a selection made in advance: the same as the ground station's
             if index == 1:
                 return self._init_on(frame, box, "initial_box")
             return self._init_compensated(1, box, index, frame, "initial_box", self.max_catchup_lag)
@@ -294,8 +295,7 @@ class TrackRun:
             self.paused = False
             logger.info("frame %d: target selected at %s", index, box)
             on = int(selection[2]) if len(selection) > 2 and selection[2] else index
-            self.target_id += 1
-            self.verification.new_target()
+            self._new_target()
             if on < index:
                 return self._init_compensated(on, box, index, frame, "select")
             return self._init_on(frame, box, "select")
@@ -303,6 +303,12 @@ class TrackRun:
             return self._resume_track(selection, index, frame)
         logger.warning("ignoring unknown selection message %r", selection)
         return None
+
+    def _new_target(self) -> None:
+        """A person selected a target: the detector forgets what it learnt of an earlier one (the
+        requests carry a new `target_id`), and re-acquires this one only once it has confirmed it."""
+        self.target_id += 1
+        self.verification.new_target()
 
     def _resume_track(self, selection: tuple, index: int, frame: np.ndarray) -> TrackResult | None:
         """The predecessor's last good track (box on its frame): the same target, not a new one.
