@@ -190,6 +190,33 @@ def test_a_restarted_tracker_ignores_the_initial_box_and_keeps_the_last_box(clip
     assert second.last_box == last and second.ever_tracked
 
 
+def test_a_restarted_tracker_asks_for_its_predecessors_target_not_a_new_one(clip, ring):
+    """The detector process outlives a killed tracker and forgets what it learnt of the target when a
+    request carries another target id: the restarted tracker carries the id on (the configured box was
+    selection 1, a ground-station selection makes it 2)."""
+    frames, gt = clip
+    cfg = _cfg(tracker__initial_box=list(gt[1].to_relative(320, 240)))
+    requests = ring.mailbox(REQUEST_MAILBOX)
+    first = TrackerLoop(cfg, ring, lambda r: None)
+    _feed(ring, frames, 1)
+    first.step(0.5)
+    second = TrackerLoop(cfg, ring, lambda r: None)  # as after a SIGKILL of the tracker process
+    _feed(ring, frames, 2)
+    second.step(0.5)  # searching: it asks at once, gated by the last box
+    request = DetectionRequest.take(requests)
+    assert request.purpose == ACQUIRE and request.target_id == 1
+    selections: queue.Queue = queue.Queue()
+    selections.put(("select", gt[3].to_relative(320, 240)))
+    third = TrackerLoop(cfg, ring, lambda r: None, selections)
+    _feed(ring, frames, 3)
+    assert third.step(0.5).state == TrackState.TRACKING
+    fourth = TrackerLoop(cfg, ring, lambda r: None)
+    _feed(ring, frames, 4)
+    fourth.step(0.5)
+    request = DetectionRequest.take(requests)
+    assert request.purpose == ACQUIRE and request.target_id == 2
+
+
 def test_a_restarted_tracker_resumes_the_last_good_track_on_its_frame(clip, ring):
     """The supervisor hands a restarted tracker its predecessor's newest record (box and frame) as a
     `resume` selection: it initialises on that frame and catches up, i.e. it keeps the same person."""

@@ -33,6 +33,7 @@ TRACK_STATE = 8  # 0 searching, 1 tracking, 2 lost
 TRACKER_READY = 10  # 1 once a tracker process is attached and waiting for frames
 RESUME = 11  # 1 after a reload: the new tracker starts on the last box of the old one
 LOSSLESS = 9  # 1: the capture waits for the tracker (non-realtime file), the tracker takes every frame
+TARGET_ID = 12  # the tracker's target id (counts selections), for a restarted tracker: the same target
 _N_META = 16
 
 

@@ -28,6 +28,7 @@ from flycamd.daemon.ring import (
     LOSSLESS,
     RESUME,
     SOURCE_STATE,
+    TARGET_ID,
     TRACK_STATE,
     TRACKED,
     TRACKER_READY,
@@ -99,6 +100,9 @@ class TrackerLoop:
             last_box=last_box, ever_tracked=not generation_1,
             request_id_base=time.monotonic_ns() // 1000, max_catchup_lag=ring.slots - 1,
         )
+        # A restarted tracker resumes its predecessor's target, not a new one: the detector process (which
+        # survived) keeps what it learnt of it only while the requests carry the same target id.
+        self.run.target_id = int(ring.meta[TARGET_ID])
         self.run.on_state = self._publish_state
         self.last_index = int(ring.meta[CONSUMED])
         # After a restarted tracker resumed its predecessor's track (initialised on an old frame and
@@ -190,6 +194,7 @@ class TrackerLoop:
             result = step.result
             if step.event == "init:resume":
                 self._drain = self.cfg.reinit.max_catchup_frames
+        self.ring.meta[TARGET_ID] = self.run.target_id
         box = self.run.finish(index, result)
         if box is not None:
             self.last_box_mailbox.post([box.x, box.y, box.w, box.h])
