@@ -119,6 +119,28 @@ def test_the_threshold_is_calibrated_on_the_targets_own_distances() -> None:
     assert varied.colour_varies()  # colour mean 0.46 + 3 x 0.28 > ceiling 0.6
 
 
+def test_the_warm_up_calibrates_only_until_the_confirmed_views_give_their_own() -> None:
+    # The frames after a selection are compared with the one view the selection gave: a target whose
+    # look changes (a car turning) strays far from it, and those distances kept the grey channel past
+    # its ceiling, i.e. without evidence, until 20 checks had pushed them out (16 s on a car clip).
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.3, ceiling=0.6)
+    t.start(frame, TARGET, 0.0)
+    for d in (0.4, 0.5, 0.6):
+        t.observe(d, 0.1)
+    # mean 0.5, population sd 0.0816: threshold 0.745 > ceiling 0.6: no evidence
+    assert t.grey.calibration() == pytest.approx((0.5, 0.5 + 3 * np.sqrt(0.02 / 3)))
+    assert t.unlike(0.9) is None
+    t.learn(frame, TARGET, 0.05)  # checks confirm the target; the distances measured before each view
+    t.learn(frame, TARGET, 0.1)
+    # two confirmed of three needed: warm-up and confirmed together, mean 0.33, sd 0.218: 0.984
+    assert t.grey.calibration() == pytest.approx((0.33, 0.33 + 3 * np.std([0.4, 0.5, 0.6, 0.05, 0.1])))
+    t.learn(frame, TARGET, 0.15)
+    # the confirmed alone: mean 0.1, sd 0.0408, 0.1 + 0.1225 < floor 0.3
+    assert t.grey.calibration() == pytest.approx((0.1, 0.3))
+    assert t.unlike(0.5) is True and t.unlike(0.2) is False
+
+
 def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_checks_never_disagree() -> None:
     v = Verification(_reinit(absence_checks=2, verify_failures=2, verify_interval_s=0.6, disagree_conf=0.5))
     v.seen = True
@@ -204,15 +226,15 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
     assert sum(r.purpose == VERIFY for r in link.posted) == verify_before + 1  # asked at once, not in 0.6 s
     tracker = run.tracker
     # Detector misses on every check (asked at once, frame after frame): absent once they span
-    # absence_span_s, 0.3 s: the first at frame 27 (1.04 s), absent at frame 35 (1.36 s), not at 34 (1.32 s).
-    for k in range(27, 36):
+    # absence_span_s, 0.15 s: the first at frame 27 (1.04 s), absent at frame 31 (1.20 s), not at 30 (1.16 s).
+    for k in range(27, 32):
         rid = link.posted[-1].request_id
         link.answer = DetectionAnswer(rid, VERIFY, k - 1, now[0], 0, None, 0.0, 0.03)
         s = step(k)
-        assert (s.state, s.event) == ((TrackState.TRACKING, "verify:miss") if k < 35
+        assert (s.state, s.event) == ((TrackState.TRACKING, "verify:miss") if k < 31
                                       else (TrackState.LOST, "verify:absent"))
     assert s.result.box is None
-    for k in range(36, 46):
+    for k in range(32, 46):
         s = step(k)
         assert s.state == TrackState.LOST and (s.result is None or s.result.box is None)  # no box shown
     assert run.tracker is tracker and run.hidden  # ...but the same tracker runs on, unseen
@@ -235,18 +257,20 @@ def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_
     run.select(("select", Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h).to_relative(W, H), 1))
     assert step(1).event == "init:select"
     # the distance on the frame the template was taken from is 0 by construction: not a sample
-    assert run.patches.grey.normal == [] and run.patches.colour.normal == []
+    assert run.patches.grey.provisional == [] and run.patches.colour.provisional == []
     for k in range(2, 30):  # frame k at (k - 1) / 25 s: frames 2..13 are within 0.5 s of the selection
         step(k)
-    assert len(run.patches.grey.normal) == 12 and len(run.patches.colour.normal) == 12
-    assert min(run.patches.grey.normal) > 0.0
+    # provisional samples: they calibrate until the checks' confirmed views give their own (no check here)
+    assert len(run.patches.grey.provisional) == 12 and len(run.patches.colour.provisional) == 12
+    assert run.patches.grey.normal == [] and run.patches.grey.calibration() is not None
+    assert min(run.patches.grey.provisional) > 0.0
 
 
 def _absent_after_25_frames(start_x: int):  # noqa: ANN202
     """NanoTrack on the target moving right 1 px per frame at 25 fps from `start_x`; every check agrees
     until frame 25; the target is gone from frame 26 and the checks miss it: absent at the second miss
-    (frame 28) if it left at the frame's edge, else once the misses span absence_span_s (0.3 s: the
-    first is answered at frame 27, 1.04 s; frame 35, 1.36 s). Returns the frame it became absent."""
+    (frame 28) if it left at the frame's edge, else once the misses span absence_span_s (0.15 s: the
+    first is answered at frame 27, 1.04 s; frame 31, 1.20 s). Returns the frame it became absent."""
     background = _background()
     frames = {k: _with_target(background, Box(start_x + k, TARGET.y, TARGET.w, TARGET.h)) if k < 26
               else background.copy() for k in range(1, 61)}
@@ -276,7 +300,7 @@ def _absent_after_25_frames(start_x: int):  # noqa: ANN202
 
 def test_the_search_reaches_as_far_as_the_target_can_have_gone_at_its_speed(models_dir) -> None:
     run, link, _, velocity, agreed, now, absent_at = _absent_after_25_frames(100)
-    assert absent_at == 35  # vanished mid-frame: the misses span 0.3 s
+    assert absent_at == 31  # vanished mid-frame: the misses span 0.15 s
     vx, vy = velocity
     assert vx == pytest.approx(25.0, abs=3.0) and vy == pytest.approx(0.0, abs=3.0)  # 1 px x 25 fps
     request = link.posted[-1]
@@ -296,7 +320,7 @@ def test_someone_elsewhere_is_held_off_for_a_while_only_after_the_target_left_th
     # it. At the frame's edge it left: someone elsewhere within HIDDEN_HOLD_S is someone else.
     run, link, step, _, _, now, absent_at = _absent_after_25_frames(start_x)
     assert run._exited is not taken
-    assert absent_at == (35 if taken else 28)  # at the edge the second miss makes it absent at once
+    assert absent_at == (31 if taken else 28)  # at the edge the second miss makes it absent at once
     elsewhere = Box(-8, TARGET.y, TARGET.w, TARGET.h)  # cut by the edge: the template gives no evidence
     link.answer = DetectionAnswer(link.posted[-1].request_id, ACQUIRE, absent_at, now[0], 1, elsewhere,
                                   0.9, 0.03)
@@ -468,18 +492,18 @@ def test_a_track_the_detector_never_confirmed_is_lost_when_it_finds_someone_else
         else:
             s = advance(k)
         events[k] = s.event
-        if not confirmed and k >= 19:
+        if not confirmed and k >= 13:
             assert s.state == TrackState.LOST and (s.result is None or s.result.box is None)
         else:
             assert s.state == TrackState.TRACKING and s.result.has_hypothesis
     # Checks are asked every 0.2 s at 25 fps: on frames 6, 12 and 18 (0.20, 0.44, 0.68 s), answered on
-    # the next frame. The third answer comes 0.48 s after the first, past absence_span_s (0.3 s).
+    # the next frame. The second answer comes 0.24 s after the first, past absence_span_s (0.15 s).
     checked = {k: e for k, e in events.items() if e}
     if confirmed:  # someone else beside a confirmed track is a look-alike, whatever the count
         assert checked == {7: "verify:lookalike", 13: "verify:lookalike", 19: "verify:lookalike",
                            25: "verify:lookalike"}
         return
-    assert checked == {7: "verify:lookalike", 13: "verify:lookalike", 19: "verify:unconfirmed"}
+    assert checked == {7: "verify:lookalike", 13: "verify:unconfirmed"}
     # The search starts where the target was selected, with its shape, not on the track's last box.
     acquire = [r for r in link.posted if r.purpose == ACQUIRE]
     assert acquire and acquire[0].box == TARGET

@@ -373,6 +373,7 @@ class _Channel:
         self.sd, self.floor = sd, floor
         self.views: list[np.ndarray] = []
         self.normal: list[float] = []
+        self.provisional: list[float] = []
         self._next_slot = 1
         self._calibration: tuple[float, float] | None = None  # recomputed only when `normal` changes
 
@@ -390,14 +391,18 @@ class _Channel:
             self.views[self._next_slot] = feature
             self._next_slot = 1 + self._next_slot % (self.MAX_VIEWS - 1)
 
-    def add_normal(self, distance: float | None) -> None:
+    def add_normal(self, distance: float | None, provisional: bool = False) -> None:
+        """A distance seen on the target; `provisional` (the warm-up's) ones calibrate only until
+        `MIN_NORMAL` confirmed ones exist."""
         if distance is None:
             return
-        self.normal.append(distance)
-        del self.normal[: -self.MAX_NORMAL]
+        pool = self.provisional if provisional else self.normal
+        pool.append(distance)
+        del pool[: -self.MAX_NORMAL]
         self._calibration = None
-        if len(self.normal) >= self.MIN_NORMAL:
-            a = np.asarray(self.normal)
+        used = self.normal if len(self.normal) >= self.MIN_NORMAL else self.provisional + self.normal
+        if len(used) >= self.MIN_NORMAL:
+            a = np.asarray(used)
             mean = float(a.mean())
             self._calibration = mean, max(self.floor, mean + self.sd * float(a.std()))
 
@@ -415,16 +420,18 @@ class PatchTemplate:
       view. A box with almost no saturation (grey footage) has no colour feature.
 
     What counts as unlike the target is calibrated on the target itself, per channel: the distances
-    measured just before each confirmed view was learnt (and on the frames of the `WARMUP_S` after a
-    selection, not on the selection's own frame) give a mean and a threshold, mean + `sd` x their
-    spread and at least `floor`. A channel whose threshold passes `ceiling` (a walking person's
-    swinging legs in a small patch, a rider in a jump) varies too much to mean anything and gives no
-    evidence, except to the test for someone far off (`unlike` with a margin). Each channel's excess
-    over its mean is scaled so that its threshold sits at `sd`; a box is `unlike` the target when the
-    mean excess of the channels that give evidence passes `sd`: with one channel, its own threshold;
-    with both, one channel far off can outvote the other only by a wide margin. Cheap (0.17 ms for a
-    34x85 box on 720p): it works where the colour histogram cannot (grey footage) and in between
-    detections, which is what lets misses mean absence quickly.
+    measured just before each confirmed view was learnt give a mean and a threshold, mean + `sd` x their
+    spread and at least `floor`. Until `MIN_NORMAL` of them exist, the distances of the frames of the
+    `WARMUP_S` after a selection (not the selection's own frame) count with them: those compare the
+    target with one view only, and a target whose look changes at once would keep them high. A channel
+    whose threshold passes `ceiling` (a walking person's swinging legs in a small patch, a rider in a
+    jump) varies too much to mean anything and gives no evidence, except to the test for someone far
+    off (`unlike` with a margin). Each channel's excess over its mean is scaled so that its threshold
+    sits at `sd`; a box is `unlike` the target when the mean excess of the channels that give evidence
+    passes `sd`: with one channel, its own threshold; with both, one channel far off can outvote the
+    other only by a wide margin. Cheap (0.17 ms for a 34x85 box on 720p): it works where the colour
+    histogram cannot (grey footage) and in between detections, which is what lets misses mean absence
+    quickly.
     """
 
     SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
@@ -501,9 +508,9 @@ class PatchTemplate:
 
     def observe(self, distance: tuple[float | None, float | None] | None, now: float) -> None:
         """A tracked frame's distances at time `now` (not of the frame the template was taken from);
-        within `WARMUP_S` of a selection they calibrate the thresholds."""
+        within `WARMUP_S` of a selection they calibrate the thresholds, provisionally."""
         if now <= self.warmup_until and distance is not None:
-            self._add_normal(distance)
+            self._add_normal(distance, provisional=True)
 
     def learn(self, frame: np.ndarray, box: Box, distance: tuple[float | None, float | None] | None) -> None:
         """A confirmed box: `distance` (measured before) calibrates, its features become views."""
@@ -512,10 +519,11 @@ class PatchTemplate:
         self.grey.add_view(self.patch(frame, box))
         self.colour.add_view(self.histogram(frame, box))
 
-    def _add_normal(self, distance: tuple[float | None, float | None] | float) -> None:
+    def _add_normal(self, distance: tuple[float | None, float | None] | float,
+                    provisional: bool = False) -> None:
         grey, colour = distance if isinstance(distance, tuple) else (distance, None)
-        self.grey.add_normal(grey)
-        self.colour.add_normal(colour)
+        self.grey.add_normal(grey, provisional)
+        self.colour.add_normal(colour, provisional)
 
     def threshold(self) -> float | None:
         """The grey distance above which a box is unlike the target (None until calibrated)."""

@@ -223,7 +223,7 @@ class ReinitSettings:
         max=1000,
     )
     absence_span_s: float = opt(
-        0.3,
+        0.15,
         "those checks must span at least this many seconds (checks asked for at once land on nearly the "
         "same frame, and a detector that misses a person on one misses them on the next); not when the "
         "target was leaving at the frame's edge",
