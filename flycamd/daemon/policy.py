@@ -375,7 +375,7 @@ class _Channel:
         self.normal: list[float] = []
         self.provisional: list[float] = []
         self._next_slot = 1
-        self._calibration: tuple[float, float] | None = None  # recomputed only when `normal` changes
+        self._calibration: tuple[float, float] | None = None  # recomputed only when a distance is added
 
     def distance(self, feature: np.ndarray | None) -> float | None:
         if feature is None or not self.views:
