@@ -249,6 +249,17 @@ def test_misses_make_an_absence_only_when_they_span_absence_span_s_unless_the_ta
     assert [miss(3.2), miss(3.45), miss(3.55)] == ["verify:miss", "verify:miss", "verify:absent"]
 
 
+def test_a_miss_on_a_box_smaller_than_miss_min_px_says_nothing() -> None:
+    # a 10x15 px wakeboarder (a drone's camera at 640 px): the detector misses him while he is tracked
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2, absence_span_s=0.0, miss_min_px=16))
+    tiny, small = Box(100, 100, 10, 15), Box(100, 100, 10, 16)
+    assert v.judge(tiny, 0.9, tiny, 0.1).event == "verify:agree"  # confirmed: misses could count
+    unlike = Evidence(track_unlike=True, track_distance=0.8)
+    assert [v.judge(None, 0.0, tiny, 0.1, unlike).action for _ in range(4)] == [KEEP] * 4
+    # its longer side at the threshold: the misses count as before, absent at the second
+    assert [v.judge(None, 0.0, small, 0.1, unlike).action for _ in range(2)] == [KEEP, LOSE]
+
+
 def _patch(colour: tuple[int, int, int]) -> np.ndarray:
     frame = np.zeros((100, 200, 3), np.uint8)
     frame[:, :100] = colour

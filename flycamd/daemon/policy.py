@@ -255,12 +255,13 @@ class Verification:
               evidence: Evidence = NO_EVIDENCE) -> Verdict:
         """The meaning of a check that found `target` (or nothing) for a track at `tracked` (`Evidence`).
 
-        A miss on a box that still looks like the target is the detector's failure, not an absence: a
-        miss counts when either template finds the box unlike, the detector's fixed colour threshold
-        only unless the target's colour varies too much for any threshold. Checks asked for early (a box
-        unlike the target) confirm an absence quickly, but a disagreement counts at most once per
-        `verify_interval_s`, as with regular checks only, and the misses that make an absence must span
-        `absence_span_s` unless the target was leaving at the frame's edge.
+        A miss on a box that still looks like the target, or on one smaller than `miss_min_px`, is the
+        detector's failure, not an absence: a miss counts when either template finds the box unlike,
+        the detector's fixed colour threshold only unless the target's colour varies too much for any
+        threshold. Checks asked for early (a box unlike the target) confirm an absence quickly, but a
+        disagreement counts at most once per `verify_interval_s`, as with regular checks only, and the
+        misses that make an absence must span `absence_span_s` unless the target was leaving at the
+        frame's edge.
         """
         track_distance, target_distance = evidence.track_distance, evidence.target_distance
         track_unlike, target_unlike, now = evidence.track_unlike, evidence.target_unlike, evidence.now
@@ -272,7 +273,8 @@ class Verification:
             # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
             colour_like = evidence.colour_varies or track_distance <= self.s.appearance_max_distance
             looks_like = track_unlike is not True and colour_like
-            if not self.seen or self.confident(score) or looks_like:
+            too_small = max(tracked.w, tracked.h) < self.s.miss_min_px  # the detector misses such people
+            if not self.seen or self.confident(score) or looks_like or too_small:
                 return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
             self.misses += 1
             if self.misses == 1:
