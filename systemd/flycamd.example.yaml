@@ -72,10 +72,10 @@ reinit:
   unsure_score: 0.9
   # consecutive checks finding no target near the track (while the tracker is not confident, or reports no score) before the target counts as absent and is lost; also checks finding someone else beside a track the detector never confirmed (verify:unconfirmed) (>= 1; <= 1000)
   absence_checks: 2
-  # a detector miss on a tracked box whose longer side is below this many pixels says nothing (the detector does not see people that small reliably) and never counts towards absence (>= 0.0; <= 10000.0)
-  miss_min_px: 16.0
   # those checks must span at least this many seconds (checks asked for at once land on nearly the same frame, and a detector that misses a person on one misses them on the next); not when the target was leaving at the frame's edge (>= 0.0; <= 60.0)
   absence_span_s: 0.15
+  # a detector miss on a tracked box whose longer side is below this many pixels says nothing (the detector does not see people that small reliably) and never counts towards absence (>= 0.0; <= 10000.0)
+  miss_min_px: 16.0
   # only a detection at least this confident can disagree with (and re-initialise) a track (>= 0.0; <= 1.0)
   disagree_conf: 0.5
   # while searching with a last known box, every this many detection requests cover the whole frame; the others a crop around the box at native resolution (>= 1; <= 1000)

@@ -222,13 +222,6 @@ class ReinitSettings:
         min=1,
         max=1000,
     )
-    miss_min_px: float = opt(
-        16.0,
-        "a detector miss on a tracked box whose longer side is below this many pixels says nothing "
-        "(the detector does not see people that small reliably) and never counts towards absence",
-        min=0.0,
-        max=10000.0,
-    )
     absence_span_s: float = opt(
         0.15,
         "those checks must span at least this many seconds (checks asked for at once land on nearly the "
@@ -236,6 +229,13 @@ class ReinitSettings:
         "target was leaving at the frame's edge",
         min=0.0,
         max=60.0,
+    )
+    miss_min_px: float = opt(
+        16.0,
+        "a detector miss on a tracked box whose longer side is below this many pixels says nothing "
+        "(the detector does not see people that small reliably) and never counts towards absence",
+        min=0.0,
+        max=10000.0,
     )
     disagree_conf: float = opt(
         0.5, "only a detection at least this confident can disagree with (and re-initialise) a track",
