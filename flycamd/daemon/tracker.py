@@ -98,11 +98,11 @@ class TrackerLoop:
             cfg, self._read, RingDetectorLink(ring), clock,
             initial_box=cfg.tracker.initial_box if generation_1 else None,
             last_box=last_box, ever_tracked=not generation_1,
+            # a restarted tracker asks for its predecessor's target, not a new one: the detector process
+            # (which survived) keeps what it learnt of it only while the requests carry the same id
+            target_id=int(ring.meta[TARGET_ID]),
             request_id_base=time.monotonic_ns() // 1000, max_catchup_lag=ring.slots - 1,
         )
-        # A restarted tracker resumes its predecessor's target, not a new one: the detector process (which
-        # survived) keeps what it learnt of it only while the requests carry the same target id.
-        self.run.target_id = int(ring.meta[TARGET_ID])
         self.run.on_state = self._publish_state
         self.last_index = int(ring.meta[CONSUMED])
         # After a restarted tracker resumed its predecessor's track (initialised on an old frame and

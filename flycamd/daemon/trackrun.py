@@ -116,6 +116,7 @@ class TrackRun:
         initial_box: list[float] | None = None,
         last_box: Box | None = None,
         ever_tracked: bool = False,
+        target_id: int = 0,
         request_id_base: int = 0,
         max_catchup_lag: int | None = None,
     ) -> None:
@@ -157,7 +158,9 @@ class TrackRun:
         self.pending_selection: tuple | None = None
         self.last_index = 0
         self._next_id = request_id_base
-        self.target_id = 0  # counts selections: the detector forgets what it learnt of an earlier target
+        # counts selections (a restarted tracker goes on with its predecessor's): the detector forgets what
+        # it learnt of an earlier target when the id changes
+        self.target_id = target_id
         # The current track descends from the selection (or the first acquisition) without a detector
         # re-acquisition in between: only such a track teaches the target's appearance template, so a
         # wrong re-acquisition cannot make the template look like someone else.
