@@ -84,9 +84,9 @@ def test_detection_request_and_answer_round_trip(ring):
     DetectionRequest(17, VERIFY, Box(1, 2, 3, 4)).post(ring.mailbox(0))
     assert DetectionRequest.take(ring.mailbox(0)) == DetectionRequest(17, VERIFY, Box(1, 2, 3, 4))
     refused = DetectionRequest(18, ACQUIRE, Box(1, 2, 3, 4), 1.5, True, 3, False, Box(9, 10, 11, 12), 37.5,
-                               Box(5, 6, 7, 8))
+                               Box(5, 6, 7, 8), True)
     refused.post(ring.mailbox(0))
-    assert DetectionRequest.take(ring.mailbox(0)) == refused  # every field, in 19 of the mailbox's 31 cells
+    assert DetectionRequest.take(ring.mailbox(0)) == refused  # every field, in 20 of the mailbox's 31 cells
     DetectionRequest(19, ACQUIRE, None, 2.0, True).post(ring.mailbox(0))
     assert DetectionRequest.take(ring.mailbox(0)) == DetectionRequest(19, ACQUIRE, None, 2.0, True)
     answer = DetectionAnswer(17, VERIFY, 42, 12.25, 3, Box(5, 6, 7, 8), 0.75, 0.031)

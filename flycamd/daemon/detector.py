@@ -51,7 +51,9 @@ class DetectionRequest:
     (widens the acquisition gate by that; not the crop). `placed`: where it was last placed (the
     initial box or the last agreeing check's detection): the acquisition gate has a second centre there,
     since the boxes the tracker published after it are unconfirmed (a tracker that drifted off the
-    target before the absence was confirmed).
+    target before the absence was confirmed). `confirmed`: a detector has confirmed this target (the
+    tracker's `Verification.seen`), which a restarted detector process, holding nothing of it, cannot
+    know by itself.
     """
 
     request_id: int
@@ -64,13 +66,14 @@ class DetectionRequest:
     exclude: Box | None = None  # acquire: someone the tracker refused (not the target): rank them last
     reach_px: float = 0.0
     placed: Box | None = None  # acquire: where the target was last placed (the gate's second centre)
+    confirmed: bool = False  # a detector has confirmed this target at least once
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         mailbox.post(
             [self.request_id, self.purpose, *_cells(self.box), self.lost_s, 1.0 if self.full_frame else 0.0,
              self.target_id, 1.0 if self.learn else 0.0, *_cells(self.exclude), self.reach_px,
-             *_cells(self.placed)]
+             *_cells(self.placed), 1.0 if self.confirmed else 0.0]
         )
 
     @classmethod
@@ -81,7 +84,7 @@ class DetectionRequest:
             return None
         v = got[1]
         return cls(int(v[0]), int(v[1]), _box_at(v, 2), float(v[6]), bool(v[7]), int(v[8]), bool(v[9]),
-                   _box_at(v, 10), float(v[14]), _box_at(v, 15))
+                   _box_at(v, 10), float(v[14]), _box_at(v, 15), bool(v[19]))
 
 
 @dataclass(frozen=True)
@@ -310,21 +313,23 @@ def rank_candidates(
     classes: tuple[int, ...],
     appearance: AppearanceModel,
     gate_growth_per_s: float = 0.0,
+    known: bool = False,
 ) -> list:
     """Acquire: the detections that may be the target, best first (`pick_target`), the one the tracker
-    refused (`exclude`) after everyone else."""
+    refused (`exclude`) after everyone else. A target with learnt views, or `known` (confirmed by a
+    detector process before this one), is looked for only inside the gate."""
     candidates = [d for d in detections if d.class_id in classes]
     if request.exclude is None:
-        return _ranked(candidates, request, frame, appearance, gate_growth_per_s)
+        return _ranked(candidates, request, frame, appearance, gate_growth_per_s, known)
     others, refused = [], []
     for d in candidates:
         (refused if d.box.iou(request.exclude) >= EXCLUDE_IOU else others).append(d)
-    return (_ranked(others, request, frame, appearance, gate_growth_per_s)
-            + _ranked(refused, request, frame, appearance, gate_growth_per_s))
+    return (_ranked(others, request, frame, appearance, gate_growth_per_s, known)
+            + _ranked(refused, request, frame, appearance, gate_growth_per_s, known))
 
 
 def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appearance: AppearanceModel,
-            gate_growth_per_s: float) -> list:
+            gate_growth_per_s: float, known: bool = False) -> list:
     from flycamd.detectors import match_score
 
     size = (frame.shape[1], frame.shape[0])
@@ -341,7 +346,7 @@ def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appe
         if gated:
             gated.sort(key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence), reverse=True)
             return [d for _, d in gated]
-        if appearance.views:  # a known target is looked for only inside the gate, which widens with time
+        if appearance.views or known:  # a known target is looked for only inside the gate, which widens
             return []
     if not appearance.views:
         return [d for _, d in sorted(matching, key=lambda t: t[1].confidence, reverse=True)]
@@ -365,9 +370,11 @@ class DetectorService:
     network sees small people at (near) native resolution; the detections are mapped back to the frame.
 
     A selected target is re-acquired only once the detector has confirmed it at least once (its
-    appearance template is not empty). The target's class is learnt from the first check that agrees
-    with the track (the ground station may select a car as well as a person); until then a search
-    without a box looks for the first of `detector.classes`, anything else for any of them.
+    appearance template is not empty), or, in a restarted detector process whose first request is for
+    a target that its predecessor confirmed (`inherited`), from the gate alone. The target's class is
+    learnt from the first check that agrees with the track (the ground station may select a car as
+    well as a person); until then a search without a box looks for the first of `detector.classes`,
+    anything else for any of them.
     """
 
     def __init__(self, detector: object, cfg: DaemonConfig) -> None:
@@ -377,6 +384,8 @@ class DetectorService:
         self.appearance = AppearanceModel(cfg.reinit.appearance_max_distance)
         self.target_id = 0
         self.target_class: int | None = None
+        self.answered = False
+        self.inherited = False  # the target was confirmed before this process: known, nothing learnt
         self.crop_px = float(cfg.detector.input_size or getattr(detector, "input_size", 416) or 416)
 
     def detect(self, frame: np.ndarray, request: DetectionRequest) -> list:
@@ -402,6 +411,9 @@ class DetectorService:
         if request.target_id != self.target_id:  # a new selection: forget the old target
             self.target_id, self.target_class = request.target_id, None
             self.appearance = AppearanceModel(self.reinit.appearance_max_distance)
+            # Unless this process is new and the target was confirmed already: its predecessor died.
+            self.inherited = not self.answered and request.confirmed
+        self.answered = True
         start = timer()
         detections = self.detect(frame, request)
         inference_s = timer() - start
@@ -412,13 +424,14 @@ class DetectorService:
         else:
             classes = self.classes
         others: list = []
-        if request.purpose == ACQUIRE and request.target_id and not self.appearance.views:
+        unknown = not self.appearance.views and not self.inherited
+        if request.purpose == ACQUIRE and request.target_id and unknown:
             # A selected target that the detector never confirmed (a face, a tiny rider): any detection
             # could be someone else, so re-acquisition is left to the tracker.
             target = None
         elif request.purpose == ACQUIRE:
             ranked = rank_candidates(detections, request, frame, classes, self.appearance,
-                                     self.reinit.gate_growth_per_s)
+                                     self.reinit.gate_growth_per_s, self.inherited)
             target, others = (ranked[0], ranked[1:1 + MAX_OTHERS]) if ranked else (None, [])
         else:
             target = pick_target(detections, request, frame, classes, self.appearance,

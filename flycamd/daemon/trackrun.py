@@ -523,12 +523,13 @@ class TrackRun:
         self._next_id += 1
         if tracking:
             request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
-                                       learn=self.trusted)
+                                       learn=self.trusted, confirmed=self.verification.seen)
         else:
             request = DetectionRequest(
                 self._next_id, ACQUIRE, self.last_box, self.acquisition.lost_for(now),
                 self.acquisition.full_frame(self.last_box is not None), self.target_id, self.trusted,
-                exclude=self._refused, reach_px=self.reach(now), placed=self.placed)
+                exclude=self._refused, reach_px=self.reach(now), placed=self.placed,
+                confirmed=self.verification.seen)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
