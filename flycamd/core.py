@@ -197,3 +197,4 @@ class TrackRecord:
     latency_s: float  # from capture to the end of the tracker update
     width: int  # size of the frame the box refers to
     height: int
+    event: str = ""  # what the policy did on this frame (`init:select`, `verify:absent`, ...; "": nothing)

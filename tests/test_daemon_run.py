@@ -282,6 +282,7 @@ metrics:
         "confidence",
         "state",
         "latency_s",
+        "event",
     ]
     frames = [int(r["frame"]) for r in rows]
     assert frames == sorted(set(frames)) and frames[0] >= 1 and frames[-1] <= 338
@@ -296,6 +297,10 @@ metrics:
     # While the person is away the track must be given up (lost), and taken up again once they are back.
     assert any(r["state"] == "lost" and 98 <= int(r["frame"]) <= 175 for r in rows)
     assert "re-initialised (lost)" in d.log()
+    # The rows say what the policy did: the configured box on the first, the re-acquisition after 163.
+    events = {int(r["frame"]): r["event"] for r in rows}
+    assert events[frames[0]] == "init:initial_box", rows[0]
+    assert any(e == "init:lost" and f > 163 for f, e in events.items()), events
     after = [f for f in frames if f > 163 and f in gt]
     good_after = [f for f in after if ious[f] >= 0.3]
     assert good_after, "never tracking the person again after frame 163"

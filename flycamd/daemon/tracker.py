@@ -186,12 +186,13 @@ class TrackerLoop:
         if self.ring.meta[RESUME]:
             self.ring.meta[RESUME] = 0
             self.run.last_index = index
-            result = self.run.resume(frame)
+            result, event = self.run.resume(frame), "init:reload"
             if result is None:
-                result = self.run.process(index, frame).result
+                step = self.run.process(index, frame)
+                result, event = step.result, step.event
         else:
             step = self.run.process(index, frame)
-            result = step.result
+            result, event = step.result, step.event
             if step.event == "init:resume":
                 self._drain = self.cfg.reinit.max_catchup_frames
         self.ring.meta[TARGET_ID] = self.run.target_id
@@ -199,14 +200,14 @@ class TrackerLoop:
         if box is not None:
             self.last_box_mailbox.post([box.x, box.y, box.w, box.h])
         return self._emit(index, capture_ts, frame.shape[1], frame.shape[0], box,
-                          result.confidence if result is not None else None)
+                          result.confidence if result is not None else None, event)
 
     # --- outputs -------------------------------------------------------------------------------
     def _emit(self, index: int, capture_ts: float, width: int, height: int, box: Box | None,
-              confidence: float | None) -> TrackRecord:
+              confidence: float | None, event: str = "") -> TrackRecord:
         now = self.clock()
         record = TrackRecord(index, capture_ts, box, box is not None, confidence, self.run.state,
-                             max(0.0, now - capture_ts), width, height)
+                             max(0.0, now - capture_ts), width, height, event)
         self.emit(record)
         metrics.FRAMES_TRACKED.inc()
         metrics.FRAME_TO_TRACK.observe(record.latency_s)

@@ -12,7 +12,8 @@ from flycamd.core import Box, TrackRecord
 
 logger = logging.getLogger(__name__)
 
-TRACK_LOG_COLUMNS = ("frame", "capture_ts", "x", "y", "w", "h", "ok", "confidence", "state", "latency_s")
+TRACK_LOG_COLUMNS = ("frame", "capture_ts", "x", "y", "w", "h", "ok", "confidence", "state", "latency_s",
+                     "event")
 
 
 def record_row(record: TrackRecord) -> list[str]:
@@ -28,6 +29,7 @@ def record_row(record: TrackRecord) -> list[str]:
         conf,
         str(record.state),
         f"{record.latency_s:.6f}",
+        record.event,
     ]
 
 

@@ -173,6 +173,7 @@ class InProcessPipeline:
                     time.monotonic() - capture_ts,
                     self.camera.width,
                     self.camera.height,
+                    step.event,
                 )
                 with contextlib.suppress(queue.Full):
                     self.records.put_nowait(rec)
