@@ -553,27 +553,32 @@ def test_the_configured_initial_box_is_a_selection_as_the_ground_stations_is(mod
 def test_a_restarted_detector_re_acquires_a_target_its_predecessor_confirmed(models_dir) -> None:
     # A detector process that died took the target's views with it; its successor, whose first request
     # says the target was confirmed, looks for it inside the gate (it refused anyone for ever before:
-    # a selected target it never confirmed itself). A target never confirmed stays refused, and so does
-    # one that a process which has answered before meets as a new selection.
+    # a selected target it never confirmed itself), but only where the tracker's template judges the
+    # candidates (without it, nothing would tell the target from whoever else is in the gate). A target
+    # never confirmed stays refused, and so does one that a process which has answered before meets as a
+    # new selection.
     from flycamd.core import Detection
     from flycamd.daemon.detector import DetectionRequest, DetectorService
 
     frames = {k: _with_target(_background(), TARGET) for k in range(1, 20)}
     cfg = replace_path(replace_path(DaemonConfig(), "tracker.name", "nano"), "reinit.verify_interval_s", 0.2)
-    now, link = [0.0], _Link()
-    run = TrackRun(cfg, frames.get, link, clock=lambda: now[0])
-    run.select(("select", list(TARGET.to_relative(W, H)), 1))
-    for k in range(1, 8):  # a check is due at 0.2 s (frame 6)
-        now[0] = (k - 1) / 25
-        run.finish(k, run.process(k, frames[k]).result)
-    check = link.posted[-1]
-    assert check.purpose == VERIFY and check.target_id == 1 and check.confirmed is False
-    link.answer = DetectionAnswer(check.request_id, VERIFY, 6, now[0], 1, TARGET, 0.9, 0.03)
-    for k in range(8, 16):  # the next check at 0.2 s after the answer
-        now[0] = (k - 1) / 25
-        run.finish(k, run.process(k, frames[k]).result)
-    assert run.verification.seen is True
-    assert link.posted[-1].request_id > check.request_id and link.posted[-1].confirmed is True
+    for patch_check in (True, False):
+        now, link = [0.0], _Link()
+        run = TrackRun(replace_path(cfg, "reinit.patch_check", patch_check), frames.get, link,
+                       clock=lambda now=now: now[0])
+        run.select(("select", list(TARGET.to_relative(W, H)), 1))
+        for k in range(1, 8):  # a check is due at 0.2 s (frame 6)
+            now[0] = (k - 1) / 25
+            run.finish(k, run.process(k, frames[k]).result)
+        check = link.posted[-1]
+        assert check.purpose == VERIFY and check.target_id == 1 and check.confirmed is False
+        link.answer = DetectionAnswer(check.request_id, VERIFY, 6, now[0], 1, TARGET, 0.9, 0.03)
+        for k in range(8, 16):  # the next check at 0.2 s after the answer
+            now[0] = (k - 1) / 25
+            run.finish(k, run.process(k, frames[k]).result)
+        assert run.verification.seen is True
+        assert link.posted[-1].request_id > check.request_id
+        assert link.posted[-1].confirmed is patch_check
 
     near = Detection(Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h), 0, 0.8)  # 30 px: inside the gate
     far = Detection(Box(TARGET.x + 150, TARGET.y, TARGET.w, TARGET.h), 0, 0.9)  # 150 px: 2.8 diagonals

@@ -521,15 +521,17 @@ class TrackRun:
         if not (self.verification.due(now) if tracking else not self.paused and self.acquisition.due(now)):
             return
         self._next_id += 1
+        # A restarted detector, which holds nothing of the target, re-acquires it from the gate when the
+        # requests say it was confirmed: only where this tracker's template judges the candidates.
+        confirmed = self.verification.seen and self.patches is not None
         if tracking:
             request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
-                                       learn=self.trusted, confirmed=self.verification.seen)
+                                       learn=self.trusted, confirmed=confirmed)
         else:
             request = DetectionRequest(
                 self._next_id, ACQUIRE, self.last_box, self.acquisition.lost_for(now),
                 self.acquisition.full_frame(self.last_box is not None), self.target_id, self.trusted,
-                exclude=self._refused, reach_px=self.reach(now), placed=self.placed,
-                confirmed=self.verification.seen)
+                exclude=self._refused, reach_px=self.reach(now), placed=self.placed, confirmed=confirmed)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
