@@ -158,3 +158,36 @@ def test_the_policy_code_hash_covers_the_policy_sources(tmp_path) -> None:
     (tmp_path / "flycamd/daemon/policy.py").write_text("x = 2\n")
     assert policy_code_hash(tmp_path) != before
     assert "flycamd/daemon/trackrun.py" in POLICY_SOURCES and policy_code_hash() == policy_code_hash()
+
+
+def test_a_detector_restarted_while_the_target_is_hidden_re_acquires_it(data_dir, models_dir,
+                                                                         monkeypatch) -> None:
+    """UAV123 group3 (30 fps as read): the customer walks under the trees at frame 91, the daemon
+    declares them hidden at 93, they come out at 126 and the detector finds them again at 158. Here a
+    new detector service, as in a restarted detector process (it holds nothing of the customer), takes
+    over at frame 120. Told by the tracker's requests that the target was confirmed, it re-acquires
+    them as its predecessor would have; before, it refused a selected target that it had not confirmed
+    itself, and the clip had no box from frame 93 to its end."""
+    from benchmark import pipeline as pl
+    from flycamd.daemon.detector import ACQUIRE, DetectorService
+
+    clip = open_clip(data_dir / "uav123" / "group3_2_f523-782")
+    frames, gt = list(clip.frames()), list(clip.ground_truth)
+    cfg = daemon_config(None)
+    post, restarted = pl.SimDetector.post, []
+
+    def restarting_post(self, request) -> None:  # noqa: ANN001
+        if not restarted and self.arrivals.newest(max(self.clock.now, self.free_at)) >= 120:
+            self.service = DetectorService(self.service.detector, cfg)
+            restarted.append(request)
+        post(self, request)
+
+    monkeypatch.setattr(pl.SimDetector, "post", restarting_post)
+    traj = Pipeline(config=cfg, costs=parse_costs("table")).run(
+        lambda: trackers.create(cfg.tracker.name), frames, gt, fps=clip.fps, tracker_name=cfg.tracker.name)
+    assert restarted and restarted[0].purpose == ACQUIRE and restarted[0].confirmed
+    boxes = [r.box if r is not None and r.has_hypothesis else None for r in traj.results]
+    assert all(b is None for b in boxes[93:125]), boxes[93:125]  # hidden when the detector restarts
+    back = range(160, 191)  # 1-based frames: the customer in the open again
+    on = [k for k in back if boxes[k - 1] is not None and boxes[k - 1].iou(gt[k - 1].box) >= 0.3]
+    assert len(on) >= 0.8 * len(back), on
