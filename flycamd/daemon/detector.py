@@ -52,8 +52,8 @@ class DetectionRequest:
     initial box or the last agreeing check's detection): the acquisition gate has a second centre there,
     since the boxes the tracker published after it are unconfirmed (a tracker that drifted off the
     target before the absence was confirmed). `confirmed`: a detector has confirmed this target (the
-    tracker's `Verification.seen`), which a restarted detector process, holding nothing of it, cannot
-    know by itself.
+    tracker's `Verification.seen`) and the tracker judges candidates with its own template; a restarted
+    detector process, holding nothing of the target, cannot know the first by itself.
     """
 
     request_id: int
@@ -66,7 +66,7 @@ class DetectionRequest:
     exclude: Box | None = None  # acquire: someone the tracker refused (not the target): rank them last
     reach_px: float = 0.0
     placed: Box | None = None  # acquire: where the target was last placed (the gate's second centre)
-    confirmed: bool = False  # a detector has confirmed this target at least once
+    confirmed: bool = False  # a detector has confirmed this target, and the tracker has a template
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
