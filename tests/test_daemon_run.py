@@ -388,7 +388,8 @@ metrics:
   port: 0
 """
     config = write_config(tmp_path, text)
-    d = daemons(["--config", str(config)])
+    log = tmp_path / "track.csv"
+    d = daemons(["--config", str(config), "--track-log", str(log)])
     d.wait_port()
     # The synthetic target is in plain view for its first ~6 s (900 frames at 30 fps, occluded at 22%).
     health = d.wait_health(lambda h: h["frames_tracked"] >= 10 and h["state"] == "tracking")
@@ -429,6 +430,8 @@ metrics:
     elapsed_s = time.monotonic() - start
     assert elapsed_s < 2.0, elapsed_s
     assert not any(pid_alive(p) for p in pids)
+    events = [r["event"] for r in read_track_log(log)]
+    assert events[0] == "init:initial_box" and events.count("init:reload") == 1, set(events)
 
 
 def _run_once(

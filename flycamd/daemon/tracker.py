@@ -186,21 +186,20 @@ class TrackerLoop:
         if self.ring.meta[RESUME]:
             self.ring.meta[RESUME] = 0
             self.run.last_index = index
-            result, event = self.run.resume(frame), "init:reload"
-            if result is None:
+            step = self.run.resume(frame)
+            if step.result is None:
                 step = self.run.process(index, frame)
-                result, event = step.result, step.event
         else:
             step = self.run.process(index, frame)
-            result, event = step.result, step.event
             if step.event == "init:resume":
                 self._drain = self.cfg.reinit.max_catchup_frames
+        result = step.result
         self.ring.meta[TARGET_ID] = self.run.target_id
         box = self.run.finish(index, result)
         if box is not None:
             self.last_box_mailbox.post([box.x, box.y, box.w, box.h])
         return self._emit(index, capture_ts, frame.shape[1], frame.shape[0], box,
-                          result.confidence if result is not None else None, event)
+                          result.confidence if result is not None else None, step.event)
 
     # --- outputs -------------------------------------------------------------------------------
     def _emit(self, index: int, capture_ts: float, width: int, height: int, box: Box | None,

@@ -282,9 +282,11 @@ class TrackRun:
         self.paused = False
         return Step(self._init_on(frame, box, reason), self.state, self._event)
 
-    def resume(self, frame: np.ndarray) -> TrackResult | None:
-        """After a config reload: re-initialise on the last good box (None if there is none)."""
-        return None if self.last_box is None else self._init_on(frame, self.last_box, "reload")
+    def resume(self, frame: np.ndarray) -> Step:
+        """After a config reload: re-initialise on the last good box (no result if there is none)."""
+        self._event = ""
+        result = None if self.last_box is None else self._init_on(frame, self.last_box, "reload")
+        return Step(result, self.state, self._event)
 
     def _apply_selection(self, selection: tuple, index: int, frame: np.ndarray) -> TrackResult | None:
         if selection and selection[0] == "stop":
