@@ -26,6 +26,8 @@ tracker:
   name: auto
   # for trackers that report a score: below it counts as a failure (null: use only the tracker's own ok flag) (>= 0.0; <= 1.0)
   score_threshold: null
+  # motion-compensated search: while the target moves at least this many times its box's longer side per update, the tracker looks for it where its motion predicts (it is handed the frame translated by the prediction), not around its last box (0: never) (>= 0.0; <= 10.0)
+  search_shift: 0.6
   # [rx, ry, rw, rh] normalised box to track from the first frame, like a ground-station selection (null: wait for a detection)
   initial_box: null
 # detector process

@@ -191,3 +191,27 @@ def test_a_detector_restarted_while_the_target_is_hidden_re_acquires_it(data_dir
     back = range(160, 191)  # 1-based frames: the customer in the open again
     on = [k for k in back if boxes[k - 1] is not None and boxes[k - 1].iou(gt[k - 1].box) >= 0.3]
     assert len(on) >= 0.8 * len(back), on
+
+
+def test_motion_compensated_search_keeps_a_fast_rider_on_a_slow_computer(data_dir, models_dir) -> None:
+    """UAV123 wakeboard3 with the cost table doubled (a computer half as fast: NanoTrack updates on
+    every other frame). On frames 73-81 the rider crosses the wake at 18-29 px per frame (the ground
+    truth's centres), 1.1-1.8 times their box's longer side (31-35 px) per update. Without
+    motion-compensated search NanoTrack's box is left on the water from frame 76 until a detector check
+    moves it back, 20 frames later; with it (the default) the rider is kept throughout."""
+    clip = open_clip(data_dir / "uav123" / "wakeboard3")
+    frames, gt = list(clip.frames()), list(clip.ground_truth)
+    speeds = [gt[k - 1].box.centre_distance(gt[k - 2].box) for k in range(73, 82)]  # frame k-1 to k
+    assert min(speeds) > 18 and max(speeds) < 30, speeds
+
+    def on_target(search_shift: float) -> list[float]:
+        cfg = daemon_config(None, [("tracker.search_shift", search_shift)])
+        name = cfg.tracker.name
+        traj = Pipeline(config=cfg, costs=parse_costs("scale=2")).run(
+            lambda: trackers.create(name), frames, gt, fps=clip.fps, tracker_name=name)
+        return [r.box.iou(gt[k - 1].box) if r is not None and r.has_hypothesis else 0.0
+                for k, r in zip(range(76, 97), traj.results[75:96], strict=True)]
+
+    bare, shifted = on_target(0.0), on_target(daemon_config(None).tracker.search_shift)
+    assert sum(iou < 0.1 for iou in bare) >= 15, bare
+    assert min(shifted) >= 0.4, shifted

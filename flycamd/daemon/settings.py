@@ -80,6 +80,14 @@ class TrackerSettings:
         min=0.0,
         max=1.0,
     )
+    search_shift: float = opt(
+        0.6,
+        "motion-compensated search: while the target moves at least this many times its box's longer "
+        "side per update, the tracker looks for it where its motion predicts (it is handed the frame "
+        "translated by the prediction), not around its last box (0: never)",
+        min=0.0,
+        max=10.0,
+    )
     initial_box: list[float] | None = opt(
         None,
         "[rx, ry, rw, rh] normalised box to track from the first frame, "

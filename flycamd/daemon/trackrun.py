@@ -18,6 +18,9 @@ and lost it; the detector is asked to find it again; the tracker, if it still ex
 and may recover by itself). An absence confirmed with the template (`reinit.patch_check`) keeps the
 tracker running unseen (`hidden`): no box is published until the box looks like the target again or
 the detector finds the target where it is.
+
+The tracker is wrapped in motion-compensated search (`flycamd.trackers.motion`, `tracker.search_shift`):
+a target moving faster than the tracker's window allows is looked for where its motion predicts.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from flycamd.daemon.policy import (
     catch_up,
 )
 from flycamd.daemon.settings import DaemonConfig
+from flycamd.trackers.motion import SearchShift
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +85,13 @@ class NoDetector:
     def take(self) -> DetectionAnswer | None:
         """No answer, ever."""
         return None
+
+
+def shifted(make_tracker: Callable[[], Any], search_shift: float) -> Callable[[], Any]:
+    """`make_tracker`, its trackers wrapped in motion-compensated search (`tracker.search_shift`; 0: bare)."""
+    if search_shift <= 0:
+        return make_tracker
+    return lambda: SearchShift(make_tracker(), search_shift)
 
 
 def tracker_only(cfg: DaemonConfig) -> DaemonConfig:
@@ -124,7 +135,8 @@ class TrackRun:
         self.read_frame = read_frame
         self.detector = detector
         self.clock = clock
-        self.make_tracker = make_tracker or (lambda: trackers.create(cfg.tracker.name))
+        self.make_tracker = shifted(make_tracker or (lambda: trackers.create(cfg.tracker.name)),
+                                    cfg.tracker.search_shift)
         self.initial_box = initial_box
         self.last_box = last_box  # last good box, for gating the next acquisition
         self.ever_tracked = ever_tracked
