@@ -88,3 +88,20 @@ def test_the_prediction_is_capped_at_one_box_side():
     assert wrapped.prediction() == (0, 0)
     wrapped.velocity = (12.0, -9.0)  # 15 px, 0.625 of a side
     assert wrapped.prediction() == (12, -9)
+
+
+def test_the_search_shift_benchmark_scores_a_tracker_that_updates_every_step_th_frame(tmp_path, capsys):
+    """With a step longer than the clip the first box stands: the square (24 px, 2 px per frame) keeps
+    IoU (24 - d) / (24 + d) >= 0.4 with it while d = 2k <= 10, so on frames k = 1..5 of the 29 after the
+    first."""
+    from benchmark.search_shift import coverage, main
+    from flycamd.core import GroundTruthFrame
+
+    frames, boxes = _accelerating_square(v0=2.0, acc=0.0)
+    frames, boxes = frames[:30], boxes[:30]
+    gt = [GroundTruthFrame(b) for b in boxes]
+    assert coverage(lambda: trackers.create("csrt"), frames, gt, step=1000) == pytest.approx(5 / 29)
+    assert coverage(lambda: trackers.create("csrt"), frames, gt, step=1) == 1.0
+    assert main([str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "missing" in err and "\n" not in err
