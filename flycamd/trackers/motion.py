@@ -11,9 +11,11 @@ window's edge, where the penalty lets the background win.
 smoothed velocity, capped at `cap` box sides per update) and, while the prediction is at least
 `threshold` times the box's longer side, hands the tracker the frame translated by the accumulated
 prediction: the target then appears near where the tracker last saw it, at the window's centre. The
-tracker's boxes are translated back, so callers see frame coordinates only. Slower targets get the
-frame as it is, unchanged, so below the threshold the wrapper changes nothing. The translation is by
-whole pixels (exact; the frame's edge is replicated), and a re-initialisation starts from rest.
+tracker's boxes are translated back, so callers see frame coordinates only. Until the first shift the
+frame passes unchanged, so a target that never moves that fast is tracked exactly as without the
+wrapper; after it the accumulated offset stays (it grows no more while the target is slow) until the
+next `init`, which starts the target at rest. The translation is by whole pixels (exact; the frame's
+edge is replicated).
 """
 
 from __future__ import annotations
