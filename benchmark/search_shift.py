@@ -14,26 +14,27 @@ import argparse
 import sys
 from typing import Any
 
-from flycamd.core import GroundTruthFrame
+from flycamd.core import GroundTruthFrame, TrackResult
 
 
 def coverage(make_tracker: Any, frames: list, gt: list[GroundTruthFrame], step: int) -> float:
-    """Coverage of a tracker started on frame 1's box and updated on every `step`-th frame after it."""
+    """Coverage (`benchmark.daemon_check.score`) of a tracker started on frame 1's box and updated on
+    every `step`-th frame after it; between updates its last box stands."""
+    from benchmark.daemon_check import score
+
     first = gt[0].box
     if first is None:
         raise ValueError("the target is not visible on the clip's first frame")
     tracker = make_tracker()
     tracker.init(frames[0], first)
-    box, hits, visible = first, 0, 0
+    box, results = first, []
     for k in range(1, len(frames)):
         if k % step == 0:
             result = tracker.update(frames[k])
             if result.box is not None:
                 box = result.box
-        if gt[k].has_object:
-            visible += 1
-            hits += box.iou(gt[k].box) >= 0.4
-    return hits / visible if visible else float("nan")
+        results.append(TrackResult(box, True))
+    return score(gt[1:], results, 0.4)[0]
 
 
 def main(argv: list[str] | None = None) -> int:
