@@ -240,6 +240,28 @@ def test_relay_leaves_a_pose_alone_and_stops_at_once_when_told_the_child_is_gone
     assert len([m for m in cmds if m.yaw_rate == 0.0]) == relay.zeros_sent
 
 
+def test_relay_drops_what_a_dead_control_process_sent_and_forwards_its_successor(relay_rig):
+    vehicle, relay, child = relay_rig
+    _stream(child, 3, 0.3)
+    relay.child_gone()
+    # Packets the dead process sent before it died but the relay reads after the stop: same address.
+    _stream(child, 2, 0.3)
+    time.sleep(0.3)
+    cmds = [m for _, m in vehicle.commands("GIMBAL_MANAGER_SET_PITCHYAW")]
+    first_zero = next(i for i, m in enumerate(cmds) if m.yaw_rate == 0.0)
+    assert [m.yaw_rate for m in cmds[:first_zero]] == pytest.approx([0.3] * 3)
+    assert all(m.yaw_rate == 0.0 for m in cmds[first_zero:]), "a dead process's motion followed the stop"
+    assert relay.dropped_from_dead == 2 and relay.zeros_sent == 3
+    successor = connect(relay.endpoint, source_system=1, source_component=191)  # a new socket
+    try:
+        _stream(successor, 2, -0.2)
+        time.sleep(0.05)
+    finally:
+        successor.close()
+    after = [m.yaw_rate for _, m in vehicle.commands("GIMBAL_MANAGER_SET_PITCHYAW")][len(cmds) :]
+    assert after[:2] == pytest.approx([-0.2, -0.2])  # the restarted control process is forwarded at once
+
+
 def test_motion_of_px4_and_vehicle_yaw_messages():
     nan = math.nan
     att = mavlink.MAVLink_gimbal_manager_set_attitude_message(1, 1, 0, 0, [nan] * 4, nan, 0.1, 0.0)

@@ -10,7 +10,10 @@ vehicle yaw) command is a *motion* (a non-zero rate), it expects the next one wi
 (a few command periods); when none comes (the control process was killed, hangs, is stopped, or lost
 its socket) it sends the zero version of that same command itself (same ids, device, flags, message
 type: the profile's own encoding), `ZERO_REPEATS` times. A pose (angles) or zero rates need nothing:
-the gimbal holds. `child_gone()` (the supervisor saw the control process die) sends the zeros at once.
+the gimbal holds. `child_gone()` (the supervisor saw the control process die) sends the zeros at once,
+and for `DEAD_MUTE_S` drops what still arrives from the dead process's address (packets it sent before
+it died, read after the zero), so its last motion cannot follow the stop. A restarted control process
+sends from a new socket, a new address: it is forwarded at once.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ logger = logging.getLogger(__name__)
 ZERO_REPEATS = 3  # zero commands sent per stop (UDP or a busy serial link may lose one)
 ZERO_SPACING_S = 0.02
 TICK_S = 0.01  # how often the dead-man rule is checked
+DEAD_MUTE_S = 1.0  # packets from a dead control process's address are dropped this long after its death
 _GIMBAL, _VEHICLE = "gimbal", "vehicle_yaw"
 
 
@@ -90,6 +94,7 @@ class Relay:
         self._sock.setblocking(False)
         self.port = self._sock.getsockname()[1]
         self._child_addr: tuple[str, int] | None = None
+        self._dead: tuple[tuple[str, int] | None, float] = (None, -math.inf)  # (address, muted until)
         self._conn: Any = None
         self._conn_lock = threading.Lock()
         self._parser = mavlink.MAVLink(None)
@@ -98,9 +103,11 @@ class Relay:
         self._key = load_key(mav.signing_key_file) if mav.signing_key_file else None
         self._motion: dict[str, tuple[Any, float]] = {}  # stream -> (zero command, time of last motion)
         self._lock = threading.Lock()
+        self._forward_lock = threading.Lock()  # forwarding a packet / the stop of a dead control process
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.zeros_sent = 0  # zero commands the relay sent itself
+        self.dropped_from_dead = 0  # packets from a dead control process dropped after its stop
         self.forwarded_up = self.forwarded_down = 0
 
     @property
@@ -137,12 +144,14 @@ class Relay:
         self._sock.close()
 
     def child_gone(self) -> None:
-        """The control process died: stop whatever motion it left running, now."""
-        with self._lock:
-            pending = list(self._motion.items())
-            self._motion.clear()
-        for stream, (zero, _) in pending:
-            self._send_zero(stream, zero, "control process gone")
+        """The control process died: stop whatever motion it left running, now; mute its address."""
+        with self._forward_lock:
+            with self._lock:
+                self._dead = (self._child_addr, time.monotonic() + DEAD_MUTE_S)
+                pending = list(self._motion.items())
+                self._motion.clear()
+            for stream, (zero, _) in pending:
+                self._send_zero(stream, zero, "control process gone")
 
     # --- vehicle side ---------------------------------------------------------------------------------
     def _open(self) -> Any:
@@ -216,16 +225,21 @@ class Relay:
                 data, addr = self._sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return
-            self._child_addr = addr
-            now = time.monotonic()
-            try:
-                msgs = self._parser.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - a malformed packet from our own child is dropped
-                msgs = []
-            for msg in msgs:
-                self._observe(msg, now)
-            if self._write_up(data):
-                self.forwarded_up += 1
+            with self._forward_lock:  # a packet goes up before or after a stop, never across it
+                now = time.monotonic()
+                dead, until = self._dead
+                if addr == dead and now < until:
+                    self.dropped_from_dead += 1
+                    continue
+                self._child_addr = addr
+                try:
+                    msgs = self._parser.parse_buffer(data) or []
+                except Exception:  # noqa: BLE001 - a malformed packet from our own child is dropped
+                    msgs = []
+                for msg in msgs:
+                    self._observe(msg, now)
+                if self._write_up(data):
+                    self.forwarded_up += 1
 
     def _observe(self, msg: Any, now: float) -> None:
         got = motion_of(msg)
