@@ -1,10 +1,13 @@
-"""Mirrored and time-reversed copies of annotated clips: new clips from the same footage.
+"""Mirrored, time-reversed and thinned copies of annotated clips: new clips from the same footage.
 
 A policy tuned on a few clips may fit their particulars: which side a walker leaves by, whether the
 target is hidden late in the clip or just after its first frame. A copy mirrored left to right, or
 played backwards, keeps the footage's look and difficulty and changes those (a walker who left at the
 bottom now comes in there; an occlusion at the end now comes 0.2 s after the selection), so it shows
-whether a result holds beyond the clips it was measured on:
+whether a result holds beyond the clips it was measured on. A copy of every third frame at a third of
+the frame rate (`third`) is the same scene filmed by a slower camera (10 fps from 30): the same motion
+in a third of the frames, so three times the motion between frames, and a third of the frames to
+find, confirm or lose the target in:
 
     python -m benchmark.variants ../shared/data --out runs/variants
     flycamd benchmark runs/variants/reverse.yaml --protocol pipeline --out runs/reverse-pipeline
@@ -12,7 +15,8 @@ whether a result holds beyond the clips it was measured on:
 
 Each copy is written in the OTB layout (`img/0001.jpg`..., JPEG quality 95, and `groundtruth_rect.txt`
 with 1-based x, y and a NaN row where the target is not visible), with one suite file per kind
-(`mirror.yaml`, `reverse.yaml`) that keeps every clip's frame rate and tags. A copy is written into a
+(`mirror.yaml`, `reverse.yaml`, `third.yaml`) that keeps every clip's frame rate (a third of it for
+`third`) and tags. A copy is written into a
 `.partial` folder and renamed when complete; a complete copy is not written again.
 """
 
@@ -29,7 +33,9 @@ import numpy as np
 
 from flycamd.core import Box, GroundTruthFrame
 
-KINDS = ("mirror", "reverse")
+KINDS = ("mirror", "reverse", "third")
+DEFAULT_KINDS = ("mirror", "reverse")
+STEP = 3  # `third` keeps frames 1, 1 + STEP, 1 + 2 STEP, ... at fps / STEP
 JPEG_QUALITY = 95
 
 
@@ -57,8 +63,16 @@ def variant(kind: str, clip) -> Iterator[tuple[int, np.ndarray, GroundTruthFrame
             yield i + 1, cv2.flip(frame, 1), GroundTruthFrame(box, gt.visibility)
         elif kind == "reverse":
             yield n - i, frame, gt
+        elif kind == "third":
+            if i % STEP == 0:
+                yield i // STEP + 1, frame, gt
         else:
             raise ValueError(f"unknown variant {kind!r}; choose from {', '.join(KINDS)}")
+
+
+def n_frames(kind: str, n: int) -> int:
+    """Frames in the `kind` copy of an `n`-frame clip."""
+    return -(-n // STEP) if kind == "third" else n
 
 
 def write_copy(kind: str, clip, folder: Path) -> bool:  # noqa: ANN001
@@ -70,8 +84,8 @@ def write_copy(kind: str, clip, folder: Path) -> bool:  # noqa: ANN001
     partial = folder.with_name(folder.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)  # an interrupted earlier copy
     (partial / "img").mkdir(parents=True)
-    rows: list[str] = [""] * clip.n_frames
-    digits = max(4, len(str(clip.n_frames)))  # names that sort in frame order
+    rows: list[str] = [""] * n_frames(kind, clip.n_frames)
+    digits = max(4, len(str(len(rows))))  # names that sort in frame order
     for number, frame, gt in variant(kind, clip):
         path = partial / "img" / f"{number:0{digits}d}.jpg"
         if not cv2.imwrite(str(path), frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]):
@@ -86,7 +100,8 @@ def suite_text(kind: str, clips: list) -> str:
     """The suite file of the `kind` copies, which sit in the folder `kind` beside it."""
     import yaml
 
-    entries = [{"path": f"{kind}/{clip.name}", "fps": float(clip.fps),
+    step = STEP if kind == "third" else 1
+    entries = [{"path": f"{kind}/{clip.name}", "fps": float(clip.fps) / step,
                 "tags": {**clip.tags, "variant": kind}} for clip in clips]
     doc = {"description": f"{kind} copies of {len(clips)} clip(s) (python -m benchmark.variants)",
            "clips": entries}
@@ -102,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmark.variants", description=__doc__.split("\n")[0])
     parser.add_argument("inputs", nargs="+", help="clips, suite files or folders of clips")
     parser.add_argument("--out", required=True, type=Path, help="folder for the copies and suite files")
-    parser.add_argument("--kinds", default=",".join(KINDS),
-                        help=f"comma-separated (default: {','.join(KINDS)})")
+    parser.add_argument("--kinds", default=",".join(DEFAULT_KINDS),
+                        help=f"comma-separated, of {', '.join(KINDS)} (default: {','.join(DEFAULT_KINDS)})")
     args = parser.parse_args(argv)
     kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
     bad = [k for k in kinds if k not in KINDS]

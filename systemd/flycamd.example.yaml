@@ -56,6 +56,8 @@ reinit:
   verify_interval_s: 0.6
   # a check disagrees when the best detection's IoU with the track is below this (>= 0.0; <= 1.0)
   verify_iou: 0.1
+  # a confident agreeing detection whose aspect ratio (width / height) differs from the track's by at least this factor, which the template finds like the target and with no one else near, re-initialises the tracker on it: the tracker's box has lost the target's shape (0: never) (>= 0.0; <= 100.0)
+  misshapen_ratio: 1.3
   # a confident agreeing detection lying inside the track's box, whose area is at least this many times the detection's (and than the least ratio on this track's checks), near its middle, and no smaller than the box the track started on, sizes the published box until the next check: the box takes the detection's size and place relative to the tracker's, which itself runs on unchanged (0: never) (>= 0.0; <= 100.0)
   refit_ratio: 1.2
   # a confident detection lying inside the track's box, whose area is at least this many times the detection's (and than the least ratio on this track's checks, for a selection framed wider than the detector frames the person), re-initialises on the detection at once: the tracker's box has swollen around its target (0: never) (>= 0.0; <= 100.0)

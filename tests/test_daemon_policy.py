@@ -26,6 +26,7 @@ from flycamd.daemon.policy import (
     LossPolicy,
     TrackCheck,
     Verification,
+    aspect_factor,
 )
 from flycamd.daemon.settings import DaemonConfig
 
@@ -180,6 +181,38 @@ def test_a_box_swollen_around_its_detection_is_reinitialised_on_it() -> None:
     off = Verification(_reinit(swollen_ratio=0.0))
     off.new_track(on_detection=True)
     assert off.judge(inside, 0.9, track, 0.9).event == "verify:agree"
+
+
+def test_a_track_box_out_of_the_target_s_shape_is_reinitialised_on_an_agreeing_detection() -> None:
+    v = Verification(_reinit(misshapen_ratio=1.3, disagree_conf=0.5, verify_iou=0.1))
+    v.new_track(on_detection=True)
+    track = Box(90, 110, 45, 55)  # w / h 0.818; area 2475
+    person = Box(100, 100, 25, 80)  # w / h 0.3125: 2.62 times narrower; area 2000; IoU 1375 / 3100 = 0.44
+    like = Evidence(target_unlike=False)
+    verdict = v.judge(person, 0.9, track, 0.9, like)
+    assert (verdict.action, verdict.event) == (REINIT, "verify:misshapen")
+    # The template must vouch for the detection; someone near makes it ambiguous; too unsure a detection.
+    assert v.judge(person, 0.9, track, 0.9, Evidence()).event == "verify:agree"
+    assert v.judge(person, 0.9, track, 0.9, Evidence(target_unlike=True)).event == "verify:agree"
+    crowded = Evidence(target_unlike=False, crowded=True)
+    assert v.judge(person, 0.9, track, 0.9, crowded).event == "verify:agree"
+    assert v.judge(person, 0.3, track, 0.9, like).event == "verify:agree"
+    # Shapes within 1.3 times: 30 x 90 (0.333) on the person's 0.3125 is 1.07.
+    assert v.judge(person, 0.9, Box(95, 95, 30, 90), 0.9, like).event == "verify:agree"
+    # A detection around the track more than 1.5 times as wide may hold someone beside the target: on a
+    # 25 x 60 track (w / h 0.417), 60 x 62 around it (1300 of the track's 1500 px inside; w / h 0.968:
+    # 2.32 times; IoU 0.33).
+    narrow, wide = Box(90, 110, 25, 60), Box(80, 100, 60, 62)
+    assert aspect_factor(wide, narrow) == pytest.approx((60 / 62) / (25 / 60))
+    assert v.judge(wide, 0.9, narrow, 0.9, like).event == "verify:agree"
+    # As wide but beside the track (a tracker lagging a target that grows): 45 x 80 holds 900 of the
+    # track's 1500 (w / h 0.5625: 1.35 times; IoU 900 / 4200 = 0.21).
+    assert v.judge(Box(100, 100, 45, 80), 0.9, narrow, 0.9, like).event == "verify:misshapen"
+    # Around the track but only taller (the legs back in the box): 25 x 90, w / h 0.278, 1.5 times.
+    assert v.judge(Box(90, 100, 25, 90), 0.9, narrow, 0.9, like).event == "verify:misshapen"
+    off = Verification(_reinit(misshapen_ratio=0.0, disagree_conf=0.5, verify_iou=0.1))
+    off.new_track(on_detection=True)
+    assert off.judge(person, 0.9, track, 0.9, like).event == "verify:agree"
 
 
 def test_an_agreeing_detection_inside_a_larger_track_box_sizes_the_published_box() -> None:
@@ -362,7 +395,12 @@ def test_an_acquisition_answer_ranks_its_candidates_with_the_refused_one_last() 
                             7, frame, 1.0)
     assert answer.target == beside.box and answer.others == (near.box,)
     check = service.answer(DetectionRequest(4, VERIFY, track, 0.0, True), 8, frame, 1.1)
-    assert check.target == near.box and check.others == ()  # a check answers with one box
+    assert check.target == near.box and check.others == ()  # nobody else overlaps the track (20-50 px)
+    crossing = Detection(Box(45, 30, 30, 60), 0, 0.6)  # x 45-75: overlaps the track and `near` (24-54)
+    scripted = [far, beside, near, crossing]
+    service.detector.detect = lambda image: scripted
+    check = service.answer(DetectionRequest(5, VERIFY, track, 0.0, True), 9, frame, 1.2)
+    assert check.target == near.box and check.others == (crossing.box,)  # beside (90-120) is not near
 
 
 def test_the_acquisition_gate_reaches_as_far_as_the_target_can_have_moved() -> None:

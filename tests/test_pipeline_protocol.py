@@ -198,20 +198,25 @@ def test_motion_compensated_search_keeps_a_fast_rider_on_a_slow_computer(data_di
     every other frame). On frames 73-81 the rider crosses the wake at 18-29 px per frame (the ground
     truth's centres), 1.1-1.8 times their box's longer side (31-35 px) per update. Without
     motion-compensated search NanoTrack's box is left on the water from frame 76 until a detector check
-    moves it back, 20 frames later; with it (the default) the rider is kept throughout."""
+    moves it back, 20 frames later; with it (the default) the rider is kept throughout. (Measured with
+    `reinit.misshapen_ratio` 0, which alone also keeps the rider here.)"""
     clip = open_clip(data_dir / "uav123" / "wakeboard3")
     frames, gt = list(clip.frames()), list(clip.ground_truth)
     speeds = [gt[k - 1].box.centre_distance(gt[k - 2].box) for k in range(73, 82)]  # frame k-1 to k
     assert min(speeds) > 18 and max(speeds) < 30, speeds
 
-    def on_target(search_shift: float) -> list[float]:
-        cfg = daemon_config(None, [("tracker.search_shift", search_shift)])
+    def on_target(*changes: tuple[str, float]) -> list[float]:
+        cfg = daemon_config(None, list(changes))
         name = cfg.tracker.name
         traj = Pipeline(config=cfg, costs=parse_costs("scale=2")).run(
             lambda: trackers.create(name), frames, gt, fps=clip.fps, tracker_name=name)
         return [r.box.iou(gt[k - 1].box) if r is not None and r.has_hypothesis else 0.0
                 for k, r in zip(range(76, 97), traj.results[75:96], strict=True)]
 
-    bare, shifted = on_target(0.0), on_target(daemon_config(None).tracker.search_shift)
+    # The shifted search alone: without re-initialisation on a misshapen box, which also moves the box
+    # back onto the rider here (from a check before frame 76).
+    alone = ("reinit.misshapen_ratio", 0.0)
+    bare, shifted = on_target(("tracker.search_shift", 0.0), alone), on_target(alone)
     assert sum(iou < 0.1 for iou in bare) >= 15, bare
     assert min(shifted) >= 0.4, shifted
+    assert min(on_target()) >= 0.4  # the default

@@ -61,6 +61,21 @@ def test_mirrored_and_reversed_copies_read_back_with_their_boxes_frames_and_fram
         assert abs(r[:, :20].mean() - level) < 3 and abs(r[:, 20:].mean() - 250) < 3
 
 
+def test_a_thinned_copy_keeps_every_third_frame_at_a_third_of_the_frame_rate(tmp_path: Path, capsys) -> None:
+    suite = _clip(tmp_path)
+    out = tmp_path / "variants"
+    assert variants.main([str(suite), "--out", str(out), "--kinds", "third"]) == 0
+    assert capsys.readouterr().out.split() == [str(out / "third.yaml")]
+    third = resolve_inputs([out / "third.yaml"])[0]
+    # Frames 1 and 4 of four (1, 1 + 3), at 12.5 / 3 fps.
+    assert (third.n_frames, third.width, third.height) == (2, 40, 30)
+    assert third.fps == pytest.approx(12.5 / 3)
+    assert third.tags == {"view": "drone", "variant": "third"}
+    assert _boxes(third) == [Box(5, 2, 10, 20), Box(0, 0, 40, 30)]
+    for frame, level in zip(third.frames(), (LEVELS[0], LEVELS[3]), strict=True):
+        assert abs(frame[:, :20].astype(int).mean() - level) < 3
+
+
 def test_a_complete_copy_is_kept_and_an_interrupted_one_written_again(tmp_path: Path, capsys) -> None:
     suite = _clip(tmp_path)
     out = tmp_path / "variants"

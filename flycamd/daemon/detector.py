@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flycamd.core import Box
+from flycamd.core import Box, Detection
 from flycamd.daemon import metrics
 from flycamd.daemon.policy import bhattacharyya, hs_histogram
 from flycamd.daemon.process import ChildContext
@@ -94,7 +94,8 @@ class DetectionAnswer:
     `track_distance`: appearance distance of the request's box on that frame to the target's template
     (-1 while nothing is learnt): high when the track sits on background rather than on the target.
     `others`: an acquisition's next candidates after `target` (at most `MAX_OTHERS`), in the order
-    the tracker should judge them.
+    the tracker should judge them; a check's other detections near the track or the target
+    (`neighbours`).
     """
 
     request_id: int
@@ -107,7 +108,7 @@ class DetectionAnswer:
     inference_s: float
     track_distance: float = -1.0
     target_distance: float = -1.0  # the same for the target box
-    others: tuple[Box, ...] = ()  # acquire: the next candidates after `target`, best first
+    others: tuple[Box, ...] = ()  # acquire: the next candidates after `target`; verify: neighbours
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the answer mailbox."""
@@ -306,6 +307,14 @@ def pick_target(
     return ranked[0] if ranked else None
 
 
+def neighbours(detections: list, target: Detection, box: Box, classes: tuple[int, ...]) -> list[Detection]:
+    """Verify: the other detections of the target's classes that overlap the track's `box` or the
+    `target` (someone crossing, a group), most confident first, at most `MAX_OTHERS`."""
+    near = [d for d in detections if d is not target and d.class_id in classes
+            and (d.box.iou(box) > 0.0 or d.box.iou(target.box) > 0.0)]
+    return sorted(near, key=lambda d: -d.confidence)[:MAX_OTHERS]
+
+
 def rank_candidates(
     detections: list,
     request: DetectionRequest,
@@ -390,8 +399,6 @@ class DetectorService:
 
     def detect(self, frame: np.ndarray, request: DetectionRequest) -> list:
         """Detections for the request, in the frame's pixels."""
-        from flycamd.core import Detection
-
         if request.full_frame or self.reinit.crop_scale <= 0:
             return self.detector.detect(frame)
         height, width = frame.shape[:2]
@@ -436,6 +443,8 @@ class DetectorService:
         else:
             target = pick_target(detections, request, frame, classes, self.appearance,
                                  self.reinit.gate_growth_per_s)
+            if target is not None and request.box is not None:
+                others = neighbours(detections, target, request.box, classes)
         if (target is not None and request.purpose == VERIFY and self.target_class is None
                 and request.box is not None and target.box.iou(request.box) >= 0.4):
             self.target_class = target.class_id

@@ -33,6 +33,10 @@ INSIDE = 0.8  # a detection with this fraction of its area inside the track's bo
 # A detection sizes the published box only this near its centre (in box widths / heights): a person's
 # lower body hidden (a bush, a wave) moves the middle of what is seen up, not sideways.
 MAX_FIT_SIDEWAYS, MAX_FIT_OFFSET = 0.1, 0.25
+# A misshapen track is not re-initialised on a detection around it more than this many times as wide:
+# that may hold the target and whoever is beside them (two walkers merged into one box). Taller is the
+# target's own shape coming back (a rider standing up after a crouch).
+MISSHAPEN_MAX_WIDENING = 1.5
 
 
 @dataclass(frozen=True)
@@ -130,7 +134,8 @@ class Evidence:
     `target_unlike`: the tracker's own grey-level template check (`PatchTemplate`) of those boxes on the
     checked frame (None: no evidence). `now`: the check's time (None: checks are not timed). `colour_varies`:
     the tracker's calibration shows that the target's colour varies too much for any threshold (a rider in
-    a jump). `leaving`: a published box touched the frame's edge in the last second.
+    a jump). `leaving`: a published box touched the frame's edge in the last second. `crowded`: the
+    check found someone else overlapping the track or the detection (a crossing, a group).
     """
 
     track_distance: float = -1.0
@@ -140,9 +145,16 @@ class Evidence:
     now: float | None = None
     colour_varies: bool = False
     leaving: bool = False
+    crowded: bool = False
 
 
 NO_EVIDENCE = Evidence()
+
+
+def aspect_factor(a: Box, b: Box) -> float:
+    """How many times one box's width / height exceeds the other's (1: the same shape)."""
+    ra, rb = a.w / a.h, b.w / b.h
+    return max(ra / rb, rb / ra)
 
 
 def _inside(target: Box, tracked: Box) -> bool:
@@ -298,6 +310,11 @@ class Verification:
             self.seen = True
             ratio = tracked.area / target.area
             self.framing = ratio if self.framing is None else min(self.framing, ratio)
+            if (self.s.misshapen_ratio > 0 and target_conf >= self.s.disagree_conf
+                    and aspect_factor(target, tracked) >= self.s.misshapen_ratio
+                    and not (_inside(tracked, target) and target.w > MISSHAPEN_MAX_WIDENING * tracked.w)
+                    and evidence.target_unlike is False and not evidence.crowded):
+                return Verdict(REINIT, "verify:misshapen")
             return Verdict(KEEP, "verify:agree")
         # A detection that does not even touch the track (and none that does: the answer is the best
         # continuation) is a look-alike unless the tracker is unsure and the detection looks more like

@@ -158,6 +158,14 @@ class ReinitSettings:
     verify_iou: float = opt(
         0.1, "a check disagrees when the best detection's IoU with the track is below this", min=0.0, max=1.0
     )
+    misshapen_ratio: float = opt(
+        1.3,
+        "a confident agreeing detection whose aspect ratio (width / height) differs from the track's by at "
+        "least this factor, which the template finds like the target and with no one else near, "
+        "re-initialises the tracker on it: the tracker's box has lost the target's shape (0: never)",
+        min=0.0,
+        max=100.0,
+    )
     refit_ratio: float = opt(
         1.2,
         "a confident agreeing detection lying inside the track's box, whose area is at least this many times "

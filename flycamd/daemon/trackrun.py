@@ -452,7 +452,7 @@ class TrackRun:
         evidence = Evidence(answer.track_distance, answer.target_distance, track_unlike, target_unlike,
                             now=self.clock() if self.patches else None,
                             colour_varies=self.patches is not None and self.patches.colour_varies(),
-                            leaving=self._leaving())
+                            leaving=self._leaving(), crowded=bool(answer.others))
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score, evidence)
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
                 and answer.target is not None and answer.target.iou(tracked) >= 0.4):
