@@ -14,7 +14,7 @@ from test_daemon_policy import _reinit  # the reinit settings with changes
 from flycamd.config import replace_path
 from flycamd.core import Box, TrackState
 from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer
-from flycamd.daemon.policy import KEEP, LOSE, REINIT, Evidence, PatchTemplate, Verification
+from flycamd.daemon.policy import KEEP, LOSE, REINIT, Evidence, PatchTemplate, Verification, aspect_factor
 from flycamd.daemon.settings import DaemonConfig
 from flycamd.daemon.trackrun import FAR_MARGIN, TrackRun
 
@@ -401,6 +401,43 @@ def test_a_check_finding_the_box_swollen_around_the_target_restarts_the_tracker_
     s, _ = check(k, tight)
     assert s.event == "verify:swollen" and run.tracker is not tracker
     assert s.result.box.iou(tight) > 0.5 and run.verification.framing == 1.0
+
+
+def test_a_check_finding_the_box_out_of_the_target_s_shape_restarts_the_tracker_unless_someone_is_near(
+    models_dir,
+) -> None:
+    frames = {k: _with_target(_background(), TARGET) for k in range(1, 30)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.1)
+    run.start(1, frames[1], TARGET)
+    run.finish(1, None)
+    advance, check = _checks(run, link, step, now)
+    for k in range(2, 5):
+        advance(k)
+    s, _ = check(5, TARGET)  # the template learns this view
+    assert s.event == "verify:agree"
+    # NanoTrack's box is 21-22 x 48-51 on this figure (w / h 0.41-0.46); the detector frames it 14 x 48
+    # (0.29, over 1.4 times narrower), which the template finds like the target.
+    thinner = Box(TARGET.x + 5, TARGET.y, 14, TARGET.h)
+
+    def next_check(k: int, others: tuple = ()):  # noqa: ANN202
+        answered = link.posted[-1].request_id
+        while link.posted[-1].request_id == answered:  # the next check, 0.1 s later
+            advance(k)
+            k += 1
+        request, asked = link.posted[-1], k - 1
+        tracked = run.history[asked][0]
+        assert aspect_factor(thinner, tracked) >= 1.3, tracked
+        link.answer = DetectionAnswer(request.request_id, VERIFY, asked, now[0], 1 + len(others), thinner,
+                                      0.9, 0.03, others=others)
+        return advance(k), k + 1
+
+    tracker = run.tracker
+    beside = Box(TARGET.x + 20, TARGET.y, 24, 48)  # someone overlapping the detection: a crossing
+    s, k = next_check(6, (beside,))
+    assert s.event == "verify:agree" and run.tracker is tracker
+    s, _ = next_check(k)
+    assert s.event == "verify:misshapen" and run.tracker is not tracker
+    assert s.result.box.iou(thinner) > 0.5
 
 
 def test_an_agreeing_check_on_a_shorter_detection_inside_the_box_sizes_the_published_box(models_dir) -> None:
