@@ -185,4 +185,4 @@ def check_stop_motion_after_the_whole_daemon_is_killed(mon, daemon: Daemon, conf
     settled = settle_time(mon.gimbal(t_post - 0.1), t_post)
     figure(f"{label} stop-motion after the kill: stopped after its start", settled, "s")
     figure(f"{label} stop-motion after the kill: motion 0.1-1.5 s after it", after, "deg")
-    assert after < 0.5, f"still turning {after:.2f} deg after stop-motion"
+    assert after < 0.5, f"still turning {after:.2f} deg after stop-motion: {result.stdout} {result.stderr}"

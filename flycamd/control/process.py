@@ -45,6 +45,7 @@ STOP_POLL_S = 0.02  # the loop notices a SIGTERM flag within this time even mid-
 LIMITS_WAIT_S = 3.0  # angle commands wait this long for the mount's limits, then use the configured ones
 STOP_WAIT_S = 3.0  # stop_motion waits this long for the vehicle's HEARTBEAT (ArduPilot, PX4: 1 Hz)
 STOP_RESEND_S = 0.05  # stop_motion repeats its zeros this often until then
+STOP_HOLD_S = 0.3  # and on for this long after it, before releasing control (one zero may be lost)
 
 TRACKING_FLAGS = {
     ControlState.TRACKING: mavlink.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
@@ -285,8 +286,9 @@ def stop_motion(control: ControlSettings, mav: MavlinkSettings, wait_s: float = 
     the OOM killer, systemd's watchdog).
 
     The zeros go out at once (on the configured or default ids) and every STOP_RESEND_S until the
-    vehicle's HEARTBEAT arrives (a udpin link can only answer a packet), then again on the vehicle's ids,
-    with the release; not if the gimbal manager reports another controller by then.
+    vehicle's HEARTBEAT arrives (a udpin link can only answer a packet), on for STOP_HOLD_S after it,
+    then again on the vehicle's ids, with the release; not if the gimbal manager reports another
+    controller by then.
     True when the HEARTBEAT came (the zeros reached a live vehicle link), False when it did not.
     ConfigError for a connection that cannot be opened."""
     loop = ControlLoop(control, replace(mav, tlog=""), queue.Queue(), queue.Queue(), threading.Event())
@@ -303,6 +305,10 @@ def stop_motion(control: ControlSettings, mav: MavlinkSettings, wait_s: float = 
             logger.info("stop-motion: another controller holds the gimbal: left to it")
             return True
         if up:
+            hold = time.monotonic() + STOP_HOLD_S
+            while time.monotonic() < hold:  # the vehicle is listening now: zeros before the release
+                loop._send(zero)
+                time.sleep(STOP_RESEND_S)
             loop.shutdown()  # zeros on the vehicle's own ids, release, STATUSTEXT
         return up
     finally:
