@@ -36,6 +36,11 @@ from flycamd.core import Box, GroundTruthFrame
 KINDS = ("mirror", "reverse", "third")
 DEFAULT_KINDS = ("mirror", "reverse")
 STEP = 3  # `third` keeps frames 1, 1 + STEP, 1 + 2 STEP, ... at fps / STEP
+
+
+def frame_step(kind: str) -> int:
+    """Every how many frames of the clip the `kind` copy keeps one (its fps divides by the same)."""
+    return STEP if kind == "third" else 1
 JPEG_QUALITY = 95
 
 
@@ -72,7 +77,7 @@ def variant(kind: str, clip) -> Iterator[tuple[int, np.ndarray, GroundTruthFrame
 
 def n_frames(kind: str, n: int) -> int:
     """Frames in the `kind` copy of an `n`-frame clip."""
-    return -(-n // STEP) if kind == "third" else n
+    return -(-n // frame_step(kind))
 
 
 def write_copy(kind: str, clip, folder: Path) -> bool:  # noqa: ANN001
@@ -100,8 +105,7 @@ def suite_text(kind: str, clips: list) -> str:
     """The suite file of the `kind` copies, which sit in the folder `kind` beside it."""
     import yaml
 
-    step = STEP if kind == "third" else 1
-    entries = [{"path": f"{kind}/{clip.name}", "fps": float(clip.fps) / step,
+    entries = [{"path": f"{kind}/{clip.name}", "fps": float(clip.fps) / frame_step(kind),
                 "tags": {**clip.tags, "variant": kind}} for clip in clips]
     doc = {"description": f"{kind} copies of {len(clips)} clip(s) (python -m benchmark.variants)",
            "clips": entries}
