@@ -141,6 +141,29 @@ def test_the_warm_up_calibrates_only_until_the_confirmed_views_give_their_own() 
     assert t.unlike(0.5) is True and t.unlike(0.2) is False
 
 
+def test_likeness_is_the_worst_channel_s_excess_over_the_target_s_own_mean_a_rewarm_recalibrates() -> None:
+    frame = _with_target(_background(), TARGET)
+    t = PatchTemplate(sd=3.0, floor=0.3, ceiling=0.6)
+    t.start(frame, TARGET, 0.0)
+    assert t.likeness((0.1, 0.1)) is None  # nothing calibrated
+    for d in ((0.7, 0.4), (0.8, 0.5), (0.9, 0.6)):  # the warm-up: the target going out of view
+        t.observe(d, 0.1)
+    # grey: mean 0.8, threshold 0.8 + 3 x 0.0816 = 1.045 (past the ceiling: still counted here); colour:
+    # mean 0.5, threshold 0.745. Excess = 3 x (d - mean) / (threshold - mean).
+    sd = np.sqrt(0.02 / 3)
+    assert t.likeness((0.5, 0.45)) == pytest.approx(max(3 * -0.3 / (3 * sd), 3 * -0.05 / (3 * sd)))
+    assert t.likeness((0.5, 0.45)) < 0  # as like as the target was, in both channels
+    assert t.likeness((0.5, 0.6)) > 0  # the colour is farther than the target's own
+    assert t.likeness((None, 0.45)) < 0 and t.likeness((None, None)) is None
+    assert t.unlike((0.5, 0.6)) is None  # the grey channel past its ceiling gives no word on unlike
+    t.rewarm(1.0)  # the target found again: the warm-up's distances are dropped, a new warm-up begins
+    assert t.grey.calibration() is None and t.colour.calibration() is None and len(t.views) == 1
+    for d in ((0.05, 0.05), (0.1, 0.1), (0.15, 0.15)):
+        t.observe(d, 1.2)
+    t.observe((0.9, 0.9), 1.6)  # after the new warm-up: not calibrating
+    assert t.grey.calibration() == pytest.approx((0.1, 0.3)) and t.unlike((0.5, 0.5)) is True
+
+
 def test_misses_count_when_the_grey_template_finds_the_box_unlike_and_early_checks_never_disagree() -> None:
     v = Verification(_reinit(absence_checks=2, verify_failures=2, verify_interval_s=0.6, disagree_conf=0.5))
     v.seen = True
@@ -546,12 +569,70 @@ def test_a_track_the_detector_never_confirmed_is_lost_when_it_finds_someone_else
     assert acquire and acquire[0].box == TARGET
 
 
+@pytest.mark.parametrize("patch_check", [True, False])
+def test_a_target_no_detector_confirmed_is_re_acquired_on_the_candidate_most_like_its_template(
+        models_dir, patch_check: bool) -> None:
+    # The target is selected on frame 1 and hidden on frames 2-17 (a customer under trees just after the
+    # tap): NanoTrack goes on on the background, the checks find someone else beside it and the target
+    # counts as absent (verify:unconfirmed, frame 13), never confirmed by the detector. It is back from
+    # frame 18, 90 px left of the selection (clear of the unseen tracker, which holds the background).
+    # The detector offers whoever is in the gate, best first by its own lights: a box on the background
+    # first, then the target. Both are as like the template as the target was after its selection (the
+    # warm-up saw the background); the one most like it, the target, is taken (the first not far off the
+    # template was: the background), and the template calibrates afresh on the frames after it. Without
+    # the template none is taken.
+    background = _background()
+    back = Box(TARGET.x - 90, TARGET.y, TARGET.w, TARGET.h)
+    frames = {1: _with_target(background, TARGET), **{k: background.copy() for k in range(2, 18)},
+              **{k: _with_target(background, back) for k in range(18, 40)}}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.2)
+    if not patch_check:
+        run.patches = None
+    run._new_target()  # a selection (as the ground station's): a target no detector has confirmed
+    run.start(1, frames[1], TARGET)
+    run.finish(1, None)
+    advance, check = _checks(run, link, step, now)
+    for k in range(2, 14):
+        request = link.posted[-1] if link.posted else None
+        checking = request is not None and request.purpose == VERIFY
+        s = check(k, Box(20, 20, 24, 48))[0] if checking else advance(k)
+    assert (s.state, s.event) == (TrackState.LOST, "verify:unconfirmed") and not run.verification.seen
+    background_box = Box(TARGET.x + 60, TARGET.y + 30, TARGET.w, TARGET.h)  # inside the gate too
+    taken = None
+    for k in range(14, 40):
+        request = link.posted[-1]
+        if k >= 19 and request.purpose == ACQUIRE and link.answer is None and taken is None:
+            if patch_check:  # the background is not far off a template calibrated on the background
+                assert run._unlike_on(18, background_box, FAR_MARGIN) is not True
+                likeness = [run.patches.likeness(run.patches.distance(frames[18], b))
+                            for b in (back, background_box)]
+                assert likeness[0] < likeness[1] <= 0.0
+            link.answer = DetectionAnswer(request.request_id, ACQUIRE, 18, now[0], 2, background_box, 0.9,
+                                          0.03, others=(back,))
+            taken = k
+        s = advance(k)
+        if k == taken:
+            break
+    if not patch_check:
+        assert (s.state, s.event) == (TrackState.LOST, "acquire:unlike")
+        return
+    assert (s.state, s.event) == (TrackState.TRACKING, "init:lost") and run.placed.iou(back) > 0.5
+    # The warm-up after the selection (the background) is dropped: the frames tracked on the target in
+    # the next 0.5 s calibrate, so the template can tell the target from the background again.
+    assert run.patches.grey.calibration() is None
+    for k in range(taken + 1, taken + 14):
+        s = advance(k)
+    assert s.state == TrackState.TRACKING and run.patches.unlike(run.patches.distance(frames[18],
+                                                                                      background_box)) is True
+
+
 def test_the_configured_initial_box_is_a_selection_as_the_ground_stations_is(models_dir) -> None:
     # tracker.initial_box is the tap made before take-off: its requests carry a new target id, as a
-    # ground-station selection's do, so the detector will not re-acquire anyone for a target it never
-    # confirmed (the daemon had started the configured box as target 0, the one it acquires by itself,
-    # and re-acquired whoever came nearest after a loss; the pipeline protocol selects through the
-    # ground-station path, so the real daemon and its prediction differed).
+    # ground-station selection's do, so for a target it never confirmed the detector offers only who is
+    # inside the gate, for the tracker's template to judge (the daemon had started the configured box as
+    # target 0, the one it acquires by itself, and re-acquired whoever came nearest after a loss; the
+    # pipeline protocol selects through the ground-station path, so the real daemon and its prediction
+    # differed).
     from flycamd.core import Detection
     from flycamd.daemon.detector import DetectionRequest, DetectorService
 
@@ -574,26 +655,27 @@ def test_the_configured_initial_box_is_a_selection_as_the_ground_stations_is(mod
         ids[how] = {r.target_id for r in link.posted}
     assert ids == {"initial_box": {1}, "ground station": {1}}
 
-    class Someone:  # the detector's answer: a person beside where the target was
+    far = Box(TARGET.x + 150, TARGET.y, TARGET.w, TARGET.h)  # 2.8 diagonals: outside the gate (2.5)
+
+    class Someone:  # the detector's answer: a person far from where the target was
         input_size = 416
 
         def detect(self, image: np.ndarray) -> list:
-            return [Detection(Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h), 0, 0.9)]
+            return [Detection(far, 0, 0.9)]
 
     frame = frames[1]
-    for target_id, found in ((1, None), (0, Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h))):
+    for target_id, found in ((1, None), (0, far)):
         service = DetectorService(Someone(), cfg)
         answer = service.answer(DetectionRequest(5, ACQUIRE, TARGET, 0.5, True, target_id), 12, frame, 0.5)
         assert answer.target == found
 
 
-def test_a_restarted_detector_re_acquires_a_target_its_predecessor_confirmed(models_dir) -> None:
-    # A detector process that died took the target's views with it; its successor, whose first request
-    # says the target was confirmed, looks for it inside the gate (it refused anyone for ever before:
-    # a selected target it never confirmed itself), but only where the tracker's template judges the
-    # candidates (without it, nothing would tell the target from whoever else is in the gate). A target
-    # never confirmed stays refused, and so does one that a process which has answered before meets as a
-    # new selection.
+def test_a_detector_holding_nothing_of_a_selected_target_offers_the_gate_only_where_the_tracker_judges(
+        models_dir) -> None:
+    # A detector process that died took the target's views with it, and one that never confirmed the
+    # target has none: either looks for it inside the gate only, and only when the requests say that the
+    # tracker judges the candidates with its template (without it, nothing would tell the target from
+    # whoever else is in the gate: the tracker is left to its own recovery).
     from flycamd.core import Detection
     from flycamd.daemon.detector import DetectionRequest, DetectorService
 
@@ -608,14 +690,7 @@ def test_a_restarted_detector_re_acquires_a_target_its_predecessor_confirmed(mod
             now[0] = (k - 1) / 25
             run.finish(k, run.process(k, frames[k]).result)
         check = link.posted[-1]
-        assert check.purpose == VERIFY and check.target_id == 1 and check.confirmed is False
-        link.answer = DetectionAnswer(check.request_id, VERIFY, 6, now[0], 1, TARGET, 0.9, 0.03)
-        for k in range(8, 16):  # the next check at 0.2 s after the answer
-            now[0] = (k - 1) / 25
-            run.finish(k, run.process(k, frames[k]).result)
-        assert run.verification.seen is True
-        assert link.posted[-1].request_id > check.request_id
-        assert link.posted[-1].confirmed is patch_check
+        assert check.purpose == VERIFY and check.target_id == 1 and check.judged is patch_check
 
     near = Detection(Box(TARGET.x + 30, TARGET.y, TARGET.w, TARGET.h), 0, 0.8)  # 30 px: inside the gate
     far = Detection(Box(TARGET.x + 150, TARGET.y, TARGET.w, TARGET.h), 0, 0.9)  # 150 px: 2.8 diagonals
@@ -626,14 +701,17 @@ def test_a_restarted_detector_re_acquires_a_target_its_predecessor_confirmed(mod
         def detect(self, image: np.ndarray) -> list:
             return [far, near]
 
-    def acquire(service: DetectorService, confirmed: bool, target_id: int = 1):  # noqa: ANN202
-        request = DetectionRequest(5, ACQUIRE, TARGET, 0.5, True, target_id, confirmed=confirmed)
+    def acquire(service: DetectorService, judged: bool, target_id: int = 1):  # noqa: ANN202
+        request = DetectionRequest(5, ACQUIRE, TARGET, 0.5, True, target_id, judged=judged)
         return service.answer(request, 12, frames[1], 0.5)
 
     # The gate at lost_s 0.5 (growth 0.5/s) is 2 x 1.25 = 2.5 diagonals of 53.7 px: 134 px.
-    answer = acquire(DetectorService(Two(), cfg), confirmed=True)
+    answer = acquire(DetectorService(Two(), cfg), judged=True)
     assert answer.target == near.box and answer.others == ()  # far is outside the gate: not offered
-    assert acquire(DetectorService(Two(), cfg), confirmed=False).target is None
+    assert acquire(DetectorService(Two(), cfg), judged=False).target is None
     service = DetectorService(Two(), cfg)
-    assert acquire(service, confirmed=False).target is None  # selection 1, never confirmed
-    assert acquire(service, confirmed=True, target_id=2).target is None  # a new selection, not a restart
+    answer = acquire(service, judged=True, target_id=2)  # a new selection in a process that answered
+    assert answer.target == near.box and answer.others == ()
+    # No selection, no box yet: the most confident anywhere, judged or not.
+    answer = service.answer(DetectionRequest(6, ACQUIRE, None, 0.5, True, 0), 12, frames[1], 0.5)
+    assert answer.target == far.box and answer.others == (near.box,)

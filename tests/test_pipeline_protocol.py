@@ -165,9 +165,10 @@ def test_a_detector_restarted_while_the_target_is_hidden_re_acquires_it(data_dir
     """UAV123 group3 (30 fps as read): the customer walks under the trees at frame 91, the daemon
     declares them hidden at 93, they come out at 126 and the detector finds them again at 158. Here a
     new detector service, as in a restarted detector process (it holds nothing of the customer), takes
-    over at frame 120. Told by the tracker's requests that the target was confirmed, it re-acquires
-    them as its predecessor would have; before, it refused a selected target that it had not confirmed
-    itself, and the clip had no box from frame 93 to its end."""
+    over at frame 120. Told by the tracker's requests that the tracker judges the candidates with its
+    template, it offers whoever is in the gate and the customer is re-acquired as with its predecessor;
+    before, it refused a selected target that it had not confirmed itself, and the clip had no box from
+    frame 93 to its end."""
     from benchmark import pipeline as pl
     from flycamd.daemon.detector import ACQUIRE, DetectorService
 
@@ -185,7 +186,7 @@ def test_a_detector_restarted_while_the_target_is_hidden_re_acquires_it(data_dir
     monkeypatch.setattr(pl.SimDetector, "post", restarting_post)
     traj = Pipeline(config=cfg, costs=parse_costs("table")).run(
         lambda: trackers.create(cfg.tracker.name), frames, gt, fps=clip.fps, tracker_name=cfg.tracker.name)
-    assert restarted and restarted[0].purpose == ACQUIRE and restarted[0].confirmed
+    assert restarted and restarted[0].purpose == ACQUIRE and restarted[0].judged
     boxes = [r.box if r is not None and r.has_hypothesis else None for r in traj.results]
     assert all(b is None for b in boxes[93:125]), boxes[93:125]  # hidden when the detector restarts
     back = range(160, 191)  # 1-based frames: the customer in the open again

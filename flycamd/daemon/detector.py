@@ -51,9 +51,10 @@ class DetectionRequest:
     (widens the acquisition gate by that; not the crop). `placed`: where it was last placed (the
     initial box or the last agreeing check's detection): the acquisition gate has a second centre there,
     since the boxes the tracker published after it are unconfirmed (a tracker that drifted off the
-    target before the absence was confirmed). `confirmed`: a detector has confirmed this target (the
-    tracker's `Verification.seen`) and the tracker judges candidates with its own template; a restarted
-    detector process, holding nothing of the target, cannot know the first by itself.
+    target before the absence was confirmed). `judged`: the tracker judges acquisition candidates with
+    its own template of the target, so a detector process that holds nothing of a selected target (it
+    never confirmed it, or it was restarted after the one that did died) may offer whoever is in the
+    gate.
     """
 
     request_id: int
@@ -66,14 +67,14 @@ class DetectionRequest:
     exclude: Box | None = None  # acquire: someone the tracker refused (not the target): rank them last
     reach_px: float = 0.0
     placed: Box | None = None  # acquire: where the target was last placed (the gate's second centre)
-    confirmed: bool = False  # a detector has confirmed this target, and the tracker has a template
+    judged: bool = False  # the tracker judges acquisition candidates with its template
 
     def post(self, mailbox: Mailbox) -> None:
         """Write into the request mailbox."""
         mailbox.post(
             [self.request_id, self.purpose, *_cells(self.box), self.lost_s, 1.0 if self.full_frame else 0.0,
              self.target_id, 1.0 if self.learn else 0.0, *_cells(self.exclude), self.reach_px,
-             *_cells(self.placed), 1.0 if self.confirmed else 0.0]
+             *_cells(self.placed), 1.0 if self.judged else 0.0]
         )
 
     @classmethod
@@ -322,23 +323,24 @@ def rank_candidates(
     classes: tuple[int, ...],
     appearance: AppearanceModel,
     gate_growth_per_s: float = 0.0,
-    known: bool = False,
+    gate_only: bool = False,
 ) -> list:
     """Acquire: the detections that may be the target, best first (`pick_target`), the one the tracker
-    refused (`exclude`) after everyone else. A target with learnt views, or `known` (confirmed by a
-    detector process before this one), is looked for only inside the gate."""
+    refused (`exclude`) after everyone else. A target with learnt views, or `gate_only` (a selected target
+    this process holds nothing of, judged by the tracker's template), is looked for only inside the
+    gate."""
     candidates = [d for d in detections if d.class_id in classes]
     if request.exclude is None:
-        return _ranked(candidates, request, frame, appearance, gate_growth_per_s, known)
+        return _ranked(candidates, request, frame, appearance, gate_growth_per_s, gate_only)
     others, refused = [], []
     for d in candidates:
         (refused if d.box.iou(request.exclude) >= EXCLUDE_IOU else others).append(d)
-    return (_ranked(others, request, frame, appearance, gate_growth_per_s, known)
-            + _ranked(refused, request, frame, appearance, gate_growth_per_s, known))
+    return (_ranked(others, request, frame, appearance, gate_growth_per_s, gate_only)
+            + _ranked(refused, request, frame, appearance, gate_growth_per_s, gate_only))
 
 
 def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appearance: AppearanceModel,
-            gate_growth_per_s: float, known: bool = False) -> list:
+            gate_growth_per_s: float, gate_only: bool = False) -> list:
     from flycamd.detectors import match_score
 
     size = (frame.shape[1], frame.shape[0])
@@ -355,7 +357,7 @@ def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appe
         if gated:
             gated.sort(key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence), reverse=True)
             return [d for _, d in gated]
-        if appearance.views or known:  # a known target is looked for only inside the gate, which widens
+        if appearance.views or gate_only:  # looked for only inside the gate, which widens
             return []
     if not appearance.views:
         return [d for _, d in sorted(matching, key=lambda t: t[1].confidence, reverse=True)]
@@ -378,9 +380,10 @@ class DetectorService:
     max(network input, `crop_scale` x the box's longer side, widened with the time since loss), so the
     network sees small people at (near) native resolution; the detections are mapped back to the frame.
 
-    A selected target is re-acquired only once the detector has confirmed it at least once (its
-    appearance template is not empty), or, in a restarted detector process whose first request is for
-    a target that its predecessor confirmed (`inherited`), from the gate alone. The target's class is
+    A selected target that this process holds nothing of (it never confirmed it, or its predecessor did
+    and died) is looked for only inside the gate, and only when the tracker judges the candidates with
+    its template (`DetectionRequest.judged`); without that, re-acquiring it is left to the tracker's
+    own recovery: nothing would tell it from whoever else is in the gate. The target's class is
     learnt from the first check that agrees with the track (the ground station may select a car as
     well as a person); until then a search without a box looks for the first of `detector.classes`,
     anything else for any of them.
@@ -393,8 +396,6 @@ class DetectorService:
         self.appearance = AppearanceModel(cfg.reinit.appearance_max_distance)
         self.target_id = 0
         self.target_class: int | None = None
-        self.answered = False
-        self.inherited = False  # the target was confirmed before this process: known, nothing learnt
         self.crop_px = float(cfg.detector.input_size or getattr(detector, "input_size", 416) or 416)
 
     def detect(self, frame: np.ndarray, request: DetectionRequest) -> list:
@@ -418,9 +419,6 @@ class DetectorService:
         if request.target_id != self.target_id:  # a new selection: forget the old target
             self.target_id, self.target_class = request.target_id, None
             self.appearance = AppearanceModel(self.reinit.appearance_max_distance)
-            # Unless this process is new and the target was confirmed already: its predecessor died.
-            self.inherited = not self.answered and request.confirmed
-        self.answered = True
         start = timer()
         detections = self.detect(frame, request)
         inference_s = timer() - start
@@ -431,14 +429,15 @@ class DetectorService:
         else:
             classes = self.classes
         others: list = []
-        unknown = not self.appearance.views and not self.inherited
-        if request.purpose == ACQUIRE and request.target_id and unknown:
-            # A selected target that the detector never confirmed (a face, a tiny rider): any detection
-            # could be someone else, so re-acquisition is left to the tracker.
+        unknown = bool(request.target_id) and not self.appearance.views
+        if request.purpose == ACQUIRE and unknown and not request.judged:
+            # A selected target that this process holds nothing of (a face, a tiny rider, one hidden
+            # just after its selection, one its dead predecessor confirmed): any detection could be
+            # someone else, and the tracker has no template to judge them.
             target = None
         elif request.purpose == ACQUIRE:
             ranked = rank_candidates(detections, request, frame, classes, self.appearance,
-                                     self.reinit.gate_growth_per_s, self.inherited)
+                                     self.reinit.gate_growth_per_s, unknown)
             target, others = (ranked[0], ranked[1:1 + MAX_OTHERS]) if ranked else (None, [])
         else:
             target = pick_target(detections, request, frame, classes, self.appearance,

@@ -418,6 +418,14 @@ class _Channel:
         pool = self.provisional if provisional else self.normal
         pool.append(distance)
         del pool[: -self.MAX_NORMAL]
+        self._recalibrate()
+
+    def forget_provisional(self) -> None:
+        """Drop the warm-up's distances (a new warm-up begins)."""
+        self.provisional = []
+        self._recalibrate()
+
+    def _recalibrate(self) -> None:
         self._calibration = None
         used = self.normal if len(self.normal) >= self.MIN_NORMAL else self.provisional + self.normal
         if len(used) >= self.MIN_NORMAL:
@@ -525,6 +533,14 @@ class PatchTemplate:
         self.learn(frame, box, None)
         self.warmup_until = now + self.WARMUP_S
 
+    def rewarm(self, now: float) -> None:
+        """The target was found again by its look alone, before any detector confirmed it: the frames
+        tracked in the next `WARMUP_S` calibrate afresh, in place of those after the selection (which
+        may have shown it going out of view: a customer selected while walking under trees)."""
+        self.grey.forget_provisional()
+        self.colour.forget_provisional()
+        self.warmup_until = now + self.WARMUP_S
+
     def observe(self, distance: tuple[float | None, float | None] | None, now: float) -> None:
         """A tracked frame's distances at time `now` (not of the frame the template was taken from);
         within `WARMUP_S` of a selection they calibrate the thresholds, provisionally."""
@@ -560,6 +576,18 @@ class PatchTemplate:
         """True when the target's colour, as calibrated, varies past `ceiling`: no colour evidence."""
         cal = self.colour.calibration()
         return cal is not None and cal[1] > self.ceiling
+
+    def likeness(self, distance: tuple[float | None, float | None] | float | None) -> float | None:
+        """The largest excess of a channel's distance over the target's own mean distance, scaled as in
+        `unlike` (every calibrated channel counts, however much it varies): at most 0 means at least as
+        like the target, in every channel, as the target itself was on the frames that calibrated the
+        template; None without a calibrated channel."""
+        if distance is None:
+            return None
+        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
+        excess = [e for e in (self._excess(self.grey, grey, capped=False),
+                              self._excess(self.colour, colour, capped=False)) if e is not None]
+        return max(excess) if excess else None
 
     def unlike(self, distance: tuple[float | None, float | None] | float | None,
                margin: float = 1.0) -> bool | None:

@@ -415,10 +415,20 @@ class TrackRun:
                 self.acquisition.nothing_found(self.clock())
                 return None
             candidates = [answer.target, *answer.others]
+            checked = self.read_frame(answer.frame_index) if self.patches is not None else None
+            by_look = bool(self.target_id) and not self.verification.seen
+            if by_look:
+                # A selected target that no detector has confirmed: the detector offers whoever is in the
+                # gate, and only the template can tell the target from them (the companion nearest to
+                # where a customer hidden after the selection was selected). The candidate most like it
+                # is taken, if at least as like it as the target itself was after its selection.
+                candidates = self._as_like_as_selected(candidates, checked)
             if self.hidden is not None:
                 unseen = self.hidden.get(answer.frame_index)
                 if unseen is not None and any(c.iou(unseen) >= 0.3 for c in candidates):
                     self._unhide("recovered:detector")  # found where the unseen tracker is
+                    if by_look:
+                        self.patches.rewarm(self.clock())
                     return None
                 # Shortly after the target left the frame at its edge, someone elsewhere is someone
                 # else (a target that vanished mid-frame may be anywhere in the gate). So is anyone
@@ -427,15 +437,17 @@ class TrackRun:
                 if self._like_run > 0 or held:
                     self.acquisition.nothing_found(self.clock())
                     return None
-            # The candidates in the detector's order; one far from the target's look (a detection's box
-            # is framed unlike the tracker's, so only a wide margin means someone else) is a companion,
-            # not the target coming back: the next one is judged. If all are, the next request asks
-            # the detector for anyone but the first.
-            checked = self.read_frame(answer.frame_index) if self.patches is not None else None
+            # The candidates in the detector's order (the template's, above); one far from the target's
+            # look (a detection's box is framed unlike the tracker's, so only a wide margin means someone
+            # else) is a companion, not the target coming back: the next one is judged. If all are, the
+            # next request asks the detector for anyone but the first.
             for candidate in candidates:
                 if self._unlike_on(answer.frame_index, candidate, FAR_MARGIN, checked) is not True:
                     reason = "lost" if self.ever_tracked else "start"
-                    return self._init_compensated(answer.frame_index, candidate, index, frame, reason)
+                    result = self._init_compensated(answer.frame_index, candidate, index, frame, reason)
+                    if by_look and self.state == TrackState.TRACKING:
+                        self.patches.rewarm(self.clock())  # the warm-up after the selection is over
+                    return result
             self.acquisition.nothing_found(self.clock())
             self._refused = answer.target
             self._event = "acquire:unlike"
@@ -491,6 +503,15 @@ class TrackRun:
         frame = self.read_frame(index) if frame is None else frame
         return None if frame is None else self.patches.unlike(self.patches.distance(frame, box), margin)
 
+    def _as_like_as_selected(self, candidates: list[Box], frame: np.ndarray | None) -> list[Box]:
+        """The candidates that the template finds at least as like the target as its own frames after
+        the selection (`PatchTemplate.likeness` at most 0), most like first; none without a template."""
+        if self.patches is None or frame is None:
+            return []
+        scored = [(self.patches.likeness(self.patches.distance(frame, c)), c) for c in candidates]
+        return [c for e, c in sorted(((e, c) for e, c in scored if e is not None and e <= 0.0),
+                                     key=lambda t: t[0])]
+
     def _track_at(self, index: int) -> tuple[Box | None, float | None, float | None]:
         if index in self.history:
             return self.history[index]
@@ -535,17 +556,17 @@ class TrackRun:
         if not (self.verification.due(now) if tracking else not self.paused and self.acquisition.due(now)):
             return
         self._next_id += 1
-        # A restarted detector, which holds nothing of the target, re-acquires it from the gate when the
-        # requests say it was confirmed: only where this tracker's template judges the candidates.
-        confirmed = self.verification.seen and self.patches is not None
+        # A detector holding nothing of the target (it never confirmed it, or it was restarted) offers
+        # whoever is in the gate only where this tracker's template judges the candidates.
+        judged = self.patches is not None
         if tracking:
             request = DetectionRequest(self._next_id, VERIFY, self.last_box, target_id=self.target_id,
-                                       learn=self.trusted, confirmed=confirmed)
+                                       learn=self.trusted, judged=judged)
         else:
             request = DetectionRequest(
                 self._next_id, ACQUIRE, self.last_box, self.acquisition.lost_for(now),
                 self.acquisition.full_frame(self.last_box is not None), self.target_id, self.trusted,
-                exclude=self._refused, reach_px=self.reach(now), placed=self.placed, confirmed=confirmed)
+                exclude=self._refused, reach_px=self.reach(now), placed=self.placed, judged=judged)
         self.detector.post(request)
         self.pending = (self._next_id, request.purpose, now)
 
