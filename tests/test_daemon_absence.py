@@ -579,8 +579,8 @@ def test_a_target_no_detector_confirmed_is_re_acquired_on_the_candidate_most_lik
     # The detector offers whoever is in the gate, best first by its own lights: a box on the background
     # first, then the target. Both are as like the template as the target was after its selection (the
     # warm-up saw the background); the one most like it, the target, is taken (the first not far off the
-    # template was: the background), and the template calibrates afresh on the frames after it. Without
-    # the template none is taken.
+    # template was: the background), the template calibrates afresh on the frames after it, and the
+    # track counts as the selection's (its checks teach the detector). Without the template none is taken.
     background = _background()
     back = Box(TARGET.x - 90, TARGET.y, TARGET.w, TARGET.h)
     frames = {1: _with_target(background, TARGET), **{k: background.copy() for k in range(2, 18)},
@@ -617,6 +617,7 @@ def test_a_target_no_detector_confirmed_is_re_acquired_on_the_candidate_most_lik
         assert (s.state, s.event) == (TrackState.LOST, "acquire:unlike")
         return
     assert (s.state, s.event) == (TrackState.TRACKING, "init:lost") and run.placed.iou(back) > 0.5
+    assert run.trusted  # the template vouched for it: agreeing checks teach the detector its look
     # The warm-up after the selection (the background) is dropped: the frames tracked on the target in
     # the next 0.5 s calibrate, so the template can tell the target from the background again.
     assert run.patches.grey.calibration() is None

@@ -447,6 +447,7 @@ class TrackRun:
                     result = self._init_compensated(answer.frame_index, candidate, index, frame, reason)
                     if by_look and self.state == TrackState.TRACKING:
                         self.patches.rewarm(self.clock())  # the warm-up after the selection is over
+                        self.trusted = True
                     return result
             self.acquisition.nothing_found(self.clock())
             self._refused = answer.target
