@@ -268,8 +268,10 @@ def test_vehicle_yaw_in_offboard_flight_turns_toward_the_target_and_stops_when_c
         figure("px4 vehicle_yaw SIGKILL control: PX4 (armed, main, sub mode) 3.5 s after", str(modes[-1][1]))
         assert rate > 5.0
         # PX4 flies the dead-man zero until its offboard-loss failsafe (COM_OBL_RC_ACT: Hold) takes over.
-        # The copter's own deceleration has a tail (0.3-2.2 deg/s mean over 1.0-2.5 s); by 2 s it holds.
-        assert stopped < 1.5 and settled_rate < 1.0, [round(y, 1) for y in unwrapped[::3]]
+        # The copter's own deceleration has a tail (0.3-2.2 deg/s mean over 1.0-2.5 s), and Hold settles
+        # the heading it took over (0.004-0.88 deg/s over 2.0-3.5 s in 16 runs, once 1.17): left moving
+        # would be the turn going on, 24-50 deg/s.
+        assert stopped < 1.5 and settled_rate < 2.5, [round(y, 1) for y in unwrapped[::3]]
         assert "zero vehicle yaw rate sent" in daemon.log()
         no_traceback(daemon)
     finally:
