@@ -428,7 +428,7 @@ class TrackRun:
                 if unseen is not None and any(c.iou(unseen) >= 0.3 for c in candidates):
                     self._unhide("recovered:detector")  # found where the unseen tracker is
                     if by_look:
-                        self.patches.rewarm(self.clock())
+                        self._found_by_look()
                     return None
                 # Shortly after the target left the frame at its edge, someone elsewhere is someone
                 # else (a target that vanished mid-frame may be anywhere in the gate). So is anyone
@@ -446,8 +446,7 @@ class TrackRun:
                     reason = "lost" if self.ever_tracked else "start"
                     result = self._init_compensated(answer.frame_index, candidate, index, frame, reason)
                     if by_look and self.state == TrackState.TRACKING:
-                        self.patches.rewarm(self.clock())  # the warm-up after the selection is over
-                        self.trusted = True
+                        self._found_by_look()
                     return result
             self.acquisition.nothing_found(self.clock())
             self._refused = answer.target
@@ -503,6 +502,13 @@ class TrackRun:
             return None
         frame = self.read_frame(index) if frame is None else frame
         return None if frame is None else self.patches.unlike(self.patches.distance(frame, box), margin)
+
+    def _found_by_look(self) -> None:
+        """A target no detector confirmed, found again on the template's word: the template calibrates
+        afresh on the next frames (the warm-up after the selection may have seen it going out of view),
+        and the track counts as the selection's (its agreeing checks teach the detector its colour)."""
+        self.patches.rewarm(self.clock())
+        self.trusted = True
 
     def _as_like_as_selected(self, candidates: list[Box], frame: np.ndarray | None) -> list[Box]:
         """The candidates that the template finds at least as like the target as its own frames after
