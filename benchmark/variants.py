@@ -36,12 +36,12 @@ from flycamd.core import Box, GroundTruthFrame
 KINDS = ("mirror", "reverse", "third")
 DEFAULT_KINDS = ("mirror", "reverse")
 STEP = 3  # `third` keeps frames 1, 1 + STEP, 1 + 2 STEP, ... at fps / STEP
+JPEG_QUALITY = 95
 
 
 def frame_step(kind: str) -> int:
     """Every how many frames of the clip the `kind` copy keeps one (its fps divides by the same)."""
     return STEP if kind == "third" else 1
-JPEG_QUALITY = 95
 
 
 def mirrored(box: Box, width: int) -> Box:

@@ -577,16 +577,21 @@ class PatchTemplate:
         cal = self.colour.calibration()
         return cal is not None and cal[1] > self.ceiling
 
+    def _excesses(self, distance: tuple[float | None, float | None] | float | None,
+                  capped: bool) -> list[float]:
+        """Each calibrated channel's scaled excess over its mean for `distance` (grey, colour)."""
+        if distance is None:
+            return []
+        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
+        return [e for e in (self._excess(self.grey, grey, capped),
+                            self._excess(self.colour, colour, capped)) if e is not None]
+
     def likeness(self, distance: tuple[float | None, float | None] | float | None) -> float | None:
         """The largest excess of a channel's distance over the target's own mean distance, scaled as in
         `unlike` (every calibrated channel counts, however much it varies): at most 0 means at least as
         like the target, in every channel, as the target itself was on the frames that calibrated the
         template; None without a calibrated channel."""
-        if distance is None:
-            return None
-        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
-        excess = [e for e in (self._excess(self.grey, grey, capped=False),
-                              self._excess(self.colour, colour, capped=False)) if e is not None]
+        excess = self._excesses(distance, capped=False)
         return max(excess) if excess else None
 
     def unlike(self, distance: tuple[float | None, float | None] | float | None,
@@ -598,12 +603,7 @@ class PatchTemplate:
         box is unlike the target (the target itself strays that far), but it can say that a box is
         like it: a person coming out from under trees whose colour moved off its calibration while the
         grey patch is the target's own is the target, not a companion."""
-        if distance is None:
-            return None
-        grey, colour = distance if isinstance(distance, tuple) else (distance, None)
-        capped = margin <= 1.0
-        excess = [e for e in (self._excess(self.grey, grey, capped),
-                              self._excess(self.colour, colour, capped)) if e is not None]
+        excess = self._excesses(distance, capped=margin <= 1.0)
         if not excess:
             return None
         return sum(excess) / len(excess) > self.sd * margin

@@ -415,9 +415,10 @@ class TrackRun:
                 self.acquisition.nothing_found(self.clock())
                 return None
             candidates = [answer.target, *answer.others]
-            checked = self.read_frame(answer.frame_index) if self.patches is not None else None
+            checked = None  # the answer's frame for the template, read once, where it is first needed
             by_look = bool(self.target_id) and not self.verification.seen
             if by_look:
+                checked = self.read_frame(answer.frame_index) if self.patches is not None else None
                 # A selected target that no detector has confirmed: the detector offers whoever is in the
                 # gate, and only the template can tell the target from them (the companion nearest to
                 # where a customer hidden after the selection was selected). The candidate most like it
@@ -441,6 +442,8 @@ class TrackRun:
             # look (a detection's box is framed unlike the tracker's, so only a wide margin means someone
             # else) is a companion, not the target coming back: the next one is judged. If all are, the
             # next request asks the detector for anyone but the first.
+            if not by_look and self.patches is not None:
+                checked = self.read_frame(answer.frame_index)
             for candidate in candidates:
                 if self._unlike_on(answer.frame_index, candidate, FAR_MARGIN, checked) is not True:
                     reason = "lost" if self.ever_tracked else "start"
