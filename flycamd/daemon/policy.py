@@ -37,6 +37,9 @@ MAX_FIT_SIDEWAYS, MAX_FIT_OFFSET = 0.1, 0.25
 # that may hold the target and whoever is beside them (two walkers merged into one box). Taller is the
 # target's own shape coming back (a rider standing up after a crouch).
 MISSHAPEN_MAX_WIDENING = 1.5
+# The grey patch of the part of a target inside the frame, and where that part lies in a view's grid
+# (columns c0..c1, rows r0..r1).
+PartPatch = tuple[np.ndarray, tuple[int, int, int, int]]
 
 
 @dataclass(frozen=True)
@@ -380,6 +383,20 @@ def bhattacharyya(a: np.ndarray, b: np.ndarray) -> float:
     return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
 
 
+def grey_distance(view: np.ndarray, feature: np.ndarray | PartPatch) -> float:
+    """1 - the normalised cross-correlation of a grey view and a box's patch; a patch of the part of a
+    target inside the frame, `(patch, (c0, r0, c1, r1))`, is compared with that window of the view (the
+    view's normalisation is redone on the window: zero mean and unit norm do not depend on it)."""
+    if not isinstance(feature, tuple):
+        return 1.0 - float(view @ feature)
+    patch, (c0, r0, c1, r1) = feature
+    w, h = PatchTemplate.SIZE
+    part = view.reshape(h, w)[r0:r1, c0:c1].ravel()
+    part = part - part.mean()
+    norm = float(np.linalg.norm(part))
+    return 1.0 if norm <= 1e-6 else 1.0 - float(part @ patch) / norm
+
+
 class _Channel:
     """One kind of view (grey patch or colour histogram): views, and its own calibration."""
 
@@ -464,6 +481,7 @@ class PatchTemplate:
     SIZE = (16, 32)  # (w, h): upright people; other shapes are resized all the same
     WARMUP_S = 0.5  # the frames tracked this long after a selection are taken as the target's own look
     MIN_INSIDE = 0.9  # a box less inside the frame than this (leaving it, say) is not compared
+    MIN_VISIBLE = 0.5  # a target whose whole box is less inside the frame than this is not compared
     MIN_SATURATION = 20.0  # mean HSV saturation below which a box has no colour to speak of
 
     def __init__(self, sd: float, floor: float, ceiling: float = 1.0) -> None:
@@ -474,7 +492,7 @@ class PatchTemplate:
 
     def reset(self) -> None:
         """A new target: forget every view."""
-        self.grey = _Channel(lambda a, b: 1.0 - float(a @ b), self.sd, self.floor)
+        self.grey = _Channel(grey_distance, self.sd, self.floor)
         self.colour = _Channel(bhattacharyya, self.sd, self.floor)
         self.warmup_until = -math.inf
 
@@ -506,6 +524,36 @@ class PatchTemplate:
         return v / norm if norm > 1e-6 else None
 
     @classmethod
+    def out_of_view(cls, extent: Box, width: int, height: int) -> bool:
+        """Less than `MIN_VISIBLE` of a target's whole box `extent` is inside a width x height frame."""
+        clipped = extent.clipped(width, height)
+        return clipped is None or clipped.area < cls.MIN_VISIBLE * extent.area
+
+    @classmethod
+    def part_patch(cls, frame: np.ndarray, extent: Box) -> PartPatch | None:
+        """The normalised grey patch of the part of `extent` (a target's whole box, reaching out of the
+        frame) inside the frame, and where that part lies in a view's `SIZE` grid (columns c0..c1, rows
+        r0..r1); None if less than `MIN_VISIBLE` of it is inside, or the part is flat."""
+        import cv2
+
+        if cls.out_of_view(extent, frame.shape[1], frame.shape[0]):
+            return None
+        clipped = extent.clipped(frame.shape[1], frame.shape[0])
+        if clipped is None or clipped.w < 3 or clipped.h < 3:
+            return None
+        w, h = cls.SIZE
+        cx1, cy1, cx2, cy2 = clipped.corners()
+        c0, c1 = round(w * (cx1 - extent.x) / extent.w), round(w * (cx2 - extent.x) / extent.w)
+        r0, r1 = round(h * (cy1 - extent.y) / extent.h), round(h * (cy2 - extent.y) / extent.h)
+        x, y, cw, ch = clipped.to_cv()
+        crop = frame[y : y + ch, x : x + cw]
+        grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
+        v = cv2.resize(grey, (c1 - c0, r1 - r0), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+        v -= v.mean()
+        norm = float(np.linalg.norm(v))
+        return (v / norm, (c0, r0, c1, r1)) if norm > 1e-6 else None
+
+    @classmethod
     def histogram(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
         """The box's normalised hue-saturation histogram, or None for a grey (or outside) box."""
         import cv2
@@ -518,12 +566,20 @@ class PatchTemplate:
             return None
         return hs_histogram(hsv)
 
-    def distance(self, frame: np.ndarray, box: Box) -> tuple[float | None, float | None] | None:
-        """(grey, colour) distances to the nearest views; None while nothing is learnt."""
+    def distance(self, frame: np.ndarray, box: Box, extent: Box | None = None
+                 ) -> tuple[float | None, float | None] | None:
+        """(grey, colour) distances to the nearest views; None while nothing is learnt.
+
+        `extent`: the target's whole box where `box` is the part of it left inside the frame (a target
+        partly out of view at the edge). That part is then compared with the same part of the grey views
+        (the colour histogram, of the box, as it is). A target less than `MIN_VISIBLE` inside the frame is
+        out of view: grey distance 1 (unrelated), no colour."""
         if not self.grey.views and not self.colour.views:
             return None
-        return (self.grey.distance(self.patch(frame, box)),
-                self.colour.distance(self.histogram(frame, box)))
+        if extent is not None and self.out_of_view(extent, frame.shape[1], frame.shape[0]):
+            return 1.0, None
+        grey = self.patch(frame, box) if extent is None else self.part_patch(frame, extent)
+        return self.grey.distance(grey), self.colour.distance(self.histogram(frame, box))
 
     def start(self, frame: np.ndarray, box: Box, now: float) -> None:
         """A selected target at time `now`: its first views; the frames tracked in the next `WARMUP_S`

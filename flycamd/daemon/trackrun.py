@@ -37,7 +37,14 @@ import numpy as np
 from flycamd import trackers
 from flycamd.core import Box, TrackResult, TrackState
 from flycamd.daemon import metrics
-from flycamd.daemon.detector import ACQUIRE, VERIFY, DetectionAnswer, DetectionRequest, at_frame_edge
+from flycamd.daemon.detector import (
+    ACQUIRE,
+    EDGE_MARGIN_PX,
+    VERIFY,
+    DetectionAnswer,
+    DetectionRequest,
+    at_frame_edge,
+)
 from flycamd.daemon.policy import (
     LOSE,
     REINIT,
@@ -92,6 +99,13 @@ def shifted(make_tracker: Callable[[], Any], search_shift: float) -> Callable[[]
     if search_shift <= 0:
         return make_tracker
     return lambda: SearchShift(make_tracker(), search_shift)
+
+
+def _extended(lo: float, hi: float, length: float, cut_lo: bool, cut_hi: bool) -> tuple[float, float]:
+    """The span lo..hi, cut by the frame at one end, extended beyond that end to `length`."""
+    if hi - lo >= length or cut_lo == cut_hi:
+        return lo, hi
+    return (hi - length, hi) if cut_lo else (lo, lo + length)
 
 
 def tracker_only(cfg: DaemonConfig) -> DaemonConfig:
@@ -161,6 +175,7 @@ class TrackRun:
         self._refused: Box | None = None  # the last detection refused as someone else
         self._exited = False  # the target went absent at the frame's edge
         self._edge_ts: float | None = None  # when a published box last touched the frame's edge
+        self._whole: tuple[float, float] | None = None  # (w, h) of the last published box clear of the edges
         self._frame_size = (0, 0)
         self.motion: deque[tuple[float, float, float]] = deque()  # (time, centre x, y) of published boxes
         self.confirmed_ts: float | None = None  # when the target was last placed (init, agreeing check)
@@ -205,8 +220,9 @@ class TrackRun:
         result = self._process(index, frame)
         if self.patches is not None and self.state == TrackState.TRACKING and result is not None \
                 and result.has_hypothesis:
-            self._distance = self.patches.distance(frame, result.box)
-            if self._template_frame is not frame:  # on the frame it was taken from the distance is 0
+            extent = self.extent(result.box)
+            self._distance = self.patches.distance(frame, result.box, extent)
+            if self._template_frame is not frame and extent is None:  # on its own frame the distance is 0
                 self.patches.observe(self._distance, self.clock())
             self._unlike = self.patches.unlike(self._distance)
             if self._unlike:  # ask the detector now rather than at the interval
@@ -273,7 +289,7 @@ class TrackRun:
         hidden[index] = result.box
         while len(hidden) > HISTORY_FRAMES:
             hidden.popitem(last=False)
-        unlike = self.patches.unlike(self.patches.distance(frame, result.box))
+        unlike = self.patches.unlike(self.patches.distance(frame, result.box, self.extent(result.box)))
         self._like_run = self._like_run + 1 if unlike is False else 0
         if self._like_run >= RECOVER_FRAMES:
             self._unhide("recovered:template")
@@ -372,7 +388,7 @@ class TrackRun:
         self.confirmed_ts, self.placed, self.fit = self.clock(), box, None
         if reason in NEW_TARGET_REASONS:
             self.motion.clear()
-            self._edge_ts = None
+            self._edge_ts, self._whole = None, None
         self.loss.reset()
         self.verification.reset(self.clock())
         self.verification.new_track(on_detection=reason in DETECTION_REASONS, area=box.area)
@@ -470,9 +486,11 @@ class TrackRun:
                             leaving=self._leaving(), crowded=bool(answer.others))
         verdict = self.verification.judge(answer.target, answer.confidence, tracked, score, evidence)
         if (verdict.event == "verify:agree" and checked is not None and track_unlike is not True
-                and answer.target is not None and answer.target.iou(tracked) >= 0.4):
+                and answer.target is not None and answer.target.iou(tracked) >= 0.4
+                and self.extent(tracked) is None):
             # The detector confirms this view of the target; a box the template finds unlike is never
-            # learnt (a detection overlapping a track on background must not teach the background).
+            # learnt (a detection overlapping a track on background must not teach the background), nor
+            # is a part of the target cut by the frame's edge.
             self.patches.learn(checked, tracked, track_d)
         if verdict.event == "verify:agree":
             self.confirmed_ts, self.placed = answer.capture_ts, answer.target
@@ -504,7 +522,9 @@ class TrackRun:
         if self.patches is None:
             return None
         frame = self.read_frame(index) if frame is None else frame
-        return None if frame is None else self.patches.unlike(self.patches.distance(frame, box), margin)
+        if frame is None:
+            return None
+        return self.patches.unlike(self.patches.distance(frame, box, self.extent(box)), margin)
 
     def _found_by_look(self) -> None:
         """A target no detector confirmed, found again on the template's word: the template calibrates
@@ -518,7 +538,8 @@ class TrackRun:
         the selection (`PatchTemplate.likeness` at most 0), most like first; none without a template."""
         if self.patches is None or frame is None:
             return []
-        scored = [(self.patches.likeness(self.patches.distance(frame, c)), c) for c in candidates]
+        distances = [(self.patches.distance(frame, c, self.extent(c)), c) for c in candidates]
+        scored = [(self.patches.likeness(d), c) for d, c in distances]
         return [c for e, c in sorted(((e, c) for e, c in scored if e is not None and e <= 0.0),
                                      key=lambda t: t[0])]
 
@@ -592,6 +613,8 @@ class TrackRun:
                     self.motion.append((now, *box.centre()))
                 if at_frame_edge(box, *self._frame_size):
                     self._edge_ts = now
+                elif self._unlike is not True:
+                    self._whole = (box.w, box.h)
                 while self.motion and now - self.motion[0][0] > MOTION_WINDOW_S:
                     self.motion.popleft()
         self.history[index] = (box, result.confidence if result is not None else None,
@@ -600,6 +623,20 @@ class TrackRun:
             self.history.popitem(last=False)
         self._maybe_request()
         return box if box is None or self.fit is None else self.fit.apply(box)
+
+    def extent(self, box: Box) -> Box | None:
+        """The target's whole box where `box` is the part of it left inside the frame: `box` touches the
+        frame's edge on one side of an axis and is shorter along it than the target's last published box
+        clear of the edges, so it is extended out of the frame to that length; None where neither holds."""
+        if self._whole is None:
+            return None
+        width, height = self._frame_size
+        (x1, y1, x2, y2), (whole_w, whole_h), m = box.corners(), self._whole, EDGE_MARGIN_PX
+        ex1, ex2 = _extended(x1, x2, whole_w, x1 <= m, x2 >= width - m)
+        ey1, ey2 = _extended(y1, y2, whole_h, y1 <= m, y2 >= height - m)
+        if (ex1, ey1, ex2, ey2) == (x1, y1, x2, y2):
+            return None
+        return Box.from_corners(ex1, ey1, ex2, ey2)
 
     def _leaving(self) -> bool:
         """A published box touched the frame's edge within the last `MOTION_WINDOW_S`: the target is
