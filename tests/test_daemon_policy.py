@@ -466,3 +466,40 @@ def test_a_search_without_a_last_box_looks_at_the_frame_centre_at_native_resolut
     centre, whole = spy.shown
     assert np.array_equal(centre, frame[152:568, 432:848])  # 416 x 416 about (640, 360)
     assert np.array_equal(whole, frame)
+
+
+def test_someone_else_found_while_neither_template_vouches_for_the_track_counts_as_a_miss() -> None:
+    v = Verification(_reinit(confident_score=0.5, absence_checks=2, absence_span_s=0.15,
+                             verify_interval_s=0.6, verify_failures=2, disagree_conf=0.5))
+    track = Box(100, 100, 20, 50)
+    assert v.judge(track, 0.9, track, 0.1, Evidence(now=0.5)).event == "verify:agree"
+    beside = Box(125, 100, 20, 50)  # a companion beside the track (IoU 0): a look-alike
+    near = Box(118, 100, 20, 50)  # overlapping the track, IoU 2 x 50 / (2 x 1000 - 100) = 0.053 < verify_iou
+    assert track.iou(near) == pytest.approx(100 / 1900) and track.iou(beside) == 0.0
+
+    def check(box: Box, now: float, track_d: float = 0.6, target_unlike: bool | None = True):  # noqa: ANN202
+        evidence = Evidence(track_distance=track_d, target_distance=0.7, track_unlike=True,
+                            target_unlike=target_unlike, now=now)
+        return v.judge(box, 0.9, track, 0.1, evidence)
+
+    # the track unlike the target in both templates (grey unlike, colour 0.6 > 0.45) and the detection
+    # unlike it: two such answers 0.15 s apart are an absence, whether the detection touches the track
+    assert [check(beside, 1.0).event, check(beside, 1.1).event, check(beside, 1.2).event] == \
+        ["verify:lookalike", "verify:lookalike", "verify:absent"]
+    assert check(near, 2.0).action == KEEP and check(near, 2.2).event == "verify:absent"
+    # a plain miss and such an answer count together
+    plain = Evidence(track_distance=0.6, track_unlike=True, now=3.0)
+    assert v.judge(None, 0.0, track, 0.1, plain).action == KEEP
+    assert check(beside, 3.2).event == "verify:absent"
+    # someone farther than the track's longer side (50 px) from it is not beside it: no miss
+    far = Box(100, 151, 20, 50)  # centres 51 px apart
+    assert [check(far, 3.5).event, check(far, 3.7).event] == ["verify:lookalike"] * 2
+    # the detector's colour check vouches for the track (0.3 <= 0.45): a look-alike, no miss
+    assert [check(beside, 4.0, track_d=0.3).event, check(beside, 4.5, track_d=0.3).event] == \
+        ["verify:lookalike"] * 2
+    # the template does not find the detection unlike: a disagreement, counted once per interval
+    assert [check(near, t, target_unlike=None).action for t in (5.0, 5.1, 5.7)] == [KEEP, KEEP, REINIT]
+    # the misses start afresh after an agreeing detection
+    assert check(near, 6.0).action == KEEP
+    assert v.judge(track, 0.9, track, 0.1, Evidence(now=6.1)).action == KEEP
+    assert check(near, 6.2).action == KEEP

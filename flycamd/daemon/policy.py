@@ -154,6 +154,13 @@ class Evidence:
 NO_EVIDENCE = Evidence()
 
 
+def _beside(other: Box, box: Box) -> bool:
+    """`other`'s centre lies within one of `box`'s longer sides of `box`'s centre: where the target would
+    be had it stepped aside (a companion walking with it), not anywhere in the frame."""
+    (ox, oy), (bx, by) = other.centre(), box.centre()
+    return math.hypot(ox - bx, oy - by) <= max(box.w, box.h)
+
+
 def aspect_factor(a: Box, b: Box) -> float:
     """How many times one box's width / height exceeds the other's (1: the same shape)."""
     ra, rb = a.w / a.h, b.w / b.h
@@ -276,7 +283,8 @@ class Verification:
         threshold. Checks asked for early (a box unlike the target) confirm an absence quickly, but a
         disagreement counts at most once per `verify_interval_s`, as with regular checks only, and the
         misses that make an absence must span `absence_span_s` unless the target was leaving at the
-        frame's edge.
+        frame's edge. Someone else found beside a track that neither template vouches for (the template
+        finds them unlike the target too) is a miss of the target, not a look-alike or a disagreement.
         """
         track_distance, target_distance = evidence.track_distance, evidence.target_distance
         track_unlike, target_unlike, now = evidence.track_unlike, evidence.target_unlike, evidence.now
@@ -284,24 +292,15 @@ class Verification:
             return Verdict(KEEP, "verify:stale")
         if target is None:
             self.disagreements = 0
-            # Either template may show the box on something else; unknown appearance (-1: nothing
-            # learnt, e.g. a restarted detector; None: no usable grey template) is no evidence.
-            colour_like = evidence.colour_varies or track_distance <= self.s.appearance_max_distance
-            looks_like = track_unlike is not True and colour_like
-            too_small = max(tracked.w, tracked.h) < self.s.miss_min_px  # the detector misses such people
-            if not self.seen or self.confident(score) or looks_like or too_small:
-                return Verdict(KEEP, "verify:miss")  # a detector miss never ends a confident track
-            self.misses += 1
-            if self.misses == 1:
-                self.first_miss_ts = now
-            spanned = (evidence.leaving or now is None or self.first_miss_ts is None
-                       or now - self.first_miss_ts >= self.s.absence_span_s)
-            if self.misses < self.s.absence_checks or not spanned:
-                return Verdict(KEEP, "verify:miss")
-            self.misses = 0
-            return Verdict(LOSE, "verify:absent")
-        self.misses = 0
+            return self._miss(tracked, score, evidence, "verify:miss")
         iou = target.iou(tracked)
+        # The template finds neither the track nor the detection like the target, and the detector's
+        # colour check does not vouch for the track either: the detector found someone else (a
+        # companion beside a customer gone behind a tree), not the target.
+        someone_else = (iou < self.s.verify_iou and track_unlike is True and target_unlike is True
+                        and track_distance > self.s.appearance_max_distance and _beside(target, tracked))
+        if not someone_else:
+            self.misses = 0
         if self._swollen(target, target_conf, tracked):
             # The detection is the target, inside a box that has grown around it since the track began
             # (NanoTrack's box swells on a thin person against clutter): start again on the detection.
@@ -329,6 +328,8 @@ class Verification:
             self.disagreements = 0
             if lookalike and target_conf >= self.s.disagree_conf and self._unconfirmed(track_unlike, now):
                 return Verdict(LOSE, "verify:unconfirmed")
+            if someone_else:
+                return self._miss(tracked, score, evidence, "verify:lookalike")
             return Verdict(KEEP, "verify:lookalike")
         unsure = score is not None and score < self.s.unsure_score and track_unlike is not False
         told_apart = track_unlike is True and target_unlike is False
@@ -341,6 +342,9 @@ class Verification:
             # where NanoTrack's score stays high). Now, not after `verify_failures` checks.
             self.disagreements = 0
             return Verdict(REINIT, "verify:moved")
+        if someone_else:
+            self.disagreements = 0
+            return self._miss(tracked, score, evidence, "verify:disagree")
         if now is not None and now - self.counted_ts < self.s.verify_interval_s:
             return Verdict(KEEP, "verify:disagree")  # an early check: it does not count
         if now is not None:
@@ -350,6 +354,27 @@ class Verification:
             return Verdict(KEEP, "verify:disagree")
         self.disagreements = 0
         return Verdict(REINIT, "verify:disagree")
+
+    def _miss(self, tracked: Box, score: float | None, evidence: Evidence, event: str) -> Verdict:
+        """No detection of the target (`event` names the answer): an absence once `absence_checks` such
+        answers span `absence_span_s` (or the target was leaving), unless the track still looks like it."""
+        # Either template may show the box on something else; unknown appearance (-1: nothing learnt,
+        # e.g. a restarted detector; None: no usable grey template) is no evidence.
+        now = evidence.now
+        colour_like = evidence.colour_varies or evidence.track_distance <= self.s.appearance_max_distance
+        looks_like = evidence.track_unlike is not True and colour_like
+        too_small = max(tracked.w, tracked.h) < self.s.miss_min_px  # the detector misses such people
+        if not self.seen or self.confident(score) or looks_like or too_small:
+            return Verdict(KEEP, event)  # a detector miss never ends a confident track
+        self.misses += 1
+        if self.misses == 1:
+            self.first_miss_ts = now
+        spanned = (evidence.leaving or now is None or self.first_miss_ts is None
+                   or now - self.first_miss_ts >= self.s.absence_span_s)
+        if self.misses < self.s.absence_checks or not spanned:
+            return Verdict(KEEP, event)
+        self.misses = 0
+        return Verdict(LOSE, "verify:absent")
 
     def _unconfirmed(self, track_unlike: bool | None, now: float | None) -> bool:
         """Someone else was found near a track the detector never confirmed: True once that happened
