@@ -154,13 +154,6 @@ class Evidence:
 NO_EVIDENCE = Evidence()
 
 
-def _beside(other: Box, box: Box) -> bool:
-    """`other`'s centre lies within one of `box`'s longer sides of `box`'s centre: where the target would
-    be had it stepped aside (a companion walking with it), not anywhere in the frame."""
-    (ox, oy), (bx, by) = other.centre(), box.centre()
-    return math.hypot(ox - bx, oy - by) <= max(box.w, box.h)
-
-
 def aspect_factor(a: Box, b: Box) -> float:
     """How many times one box's width / height exceeds the other's (1: the same shape)."""
     ra, rb = a.w / a.h, b.w / b.h
@@ -294,11 +287,13 @@ class Verification:
             self.disagreements = 0
             return self._miss(tracked, score, evidence, "verify:miss")
         iou = target.iou(tracked)
-        # The template finds neither the track nor the detection like the target, and the detector's
-        # colour check does not vouch for the track either: the detector found someone else (a
-        # companion beside a customer gone behind a tree), not the target.
-        someone_else = (iou < self.s.verify_iou and track_unlike is True and target_unlike is True
-                        and track_distance > self.s.appearance_max_distance and _beside(target, tracked))
+        # Beside the track (within one of its longer sides, where a companion walks, not anywhere in the
+        # frame), the template finds neither the track nor the detection like the target, and the
+        # detector's colour check does not vouch for the track either: the detector found someone else
+        # (a companion beside a customer gone behind a tree), not the target.
+        beside = target.centre_distance(tracked) <= max(tracked.w, tracked.h)
+        someone_else = (iou < self.s.verify_iou and beside and track_unlike is True
+                        and target_unlike is True and track_distance > self.s.appearance_max_distance)
         if not someone_else:
             self.misses = 0
         if self._swollen(target, target_conf, tracked):
@@ -534,19 +529,22 @@ class PatchTemplate:
         x, y, w, h = clipped.to_cv()
         return frame[y : y + h, x : x + w]
 
-    @classmethod
-    def patch(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
-        """The box's normalised grey patch, or None if too little of it is inside the frame or flat."""
+    @staticmethod
+    def _grey_vector(crop: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+        """`crop` in grey, resized to `size` (w, h), zero mean and unit norm; None if flat."""
         import cv2
 
-        crop = cls._crop(frame, box)
-        if crop is None:
-            return None
         grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
-        v = cv2.resize(grey, cls.SIZE, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+        v = cv2.resize(grey, size, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
         v -= v.mean()
         norm = float(np.linalg.norm(v))
         return v / norm if norm > 1e-6 else None
+
+    @classmethod
+    def patch(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
+        """The box's normalised grey patch, or None if too little of it is inside the frame or flat."""
+        crop = cls._crop(frame, box)
+        return None if crop is None else cls._grey_vector(crop, cls.SIZE)
 
     @classmethod
     def out_of_view(cls, extent: Box, width: int, height: int) -> bool:
@@ -559,24 +557,16 @@ class PatchTemplate:
         """The normalised grey patch of the part of `extent` (a target's whole box, reaching out of the
         frame) inside the frame, and where that part lies in a view's `SIZE` grid (columns c0..c1, rows
         r0..r1); None if less than `MIN_VISIBLE` of it is inside, or the part is flat."""
-        import cv2
-
-        if cls.out_of_view(extent, frame.shape[1], frame.shape[0]):
-            return None
         clipped = extent.clipped(frame.shape[1], frame.shape[0])
-        if clipped is None or clipped.w < 3 or clipped.h < 3:
+        if clipped is None or clipped.w < 3 or clipped.h < 3 or clipped.area < cls.MIN_VISIBLE * extent.area:
             return None
         w, h = cls.SIZE
         cx1, cy1, cx2, cy2 = clipped.corners()
         c0, c1 = round(w * (cx1 - extent.x) / extent.w), round(w * (cx2 - extent.x) / extent.w)
         r0, r1 = round(h * (cy1 - extent.y) / extent.h), round(h * (cy2 - extent.y) / extent.h)
         x, y, cw, ch = clipped.to_cv()
-        crop = frame[y : y + ch, x : x + cw]
-        grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
-        v = cv2.resize(grey, (c1 - c0, r1 - r0), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
-        v -= v.mean()
-        norm = float(np.linalg.norm(v))
-        return (v / norm, (c0, r0, c1, r1)) if norm > 1e-6 else None
+        v = cls._grey_vector(frame[y : y + ch, x : x + cw], (c1 - c0, r1 - r0))
+        return None if v is None else (v, (c0, r0, c1, r1))
 
     @classmethod
     def histogram(cls, frame: np.ndarray, box: Box) -> np.ndarray | None:
