@@ -271,6 +271,42 @@ def test_an_absent_target_is_tracked_unseen_and_shown_where_the_detector_finds_i
     assert run.tracker is tracker  # recovered, not re-initialised
 
 
+def test_an_absent_target_walking_back_into_the_unseen_tracker_is_shown_on_its_second_frame_back(
+        models_dir) -> None:
+    """No detector answers after the absence: the unseen NanoTrack picks the target up where it comes
+    back (frame 32, just after its absence was confirmed at 31), and the box is shown again once the
+    template finds it like the target on `RECOVER_FRAMES` (2) frames in a row: on the second, not the
+    first (with 3, on frame 34)."""
+    background = _background()
+    frames = {k: background.copy() if 26 <= k <= 31 else
+              _with_target(background, Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)) for k in range(1, 61)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.6)
+    run.start(1, frames[1], Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h))
+    run.finish(1, None)
+    for k in range(2, 32):
+        if link.posted and link.posted[-1].request_id != getattr(link, "answered", 0):
+            link.answered = link.posted[-1].request_id
+            seen = Box(TARGET.x + k - 1, TARGET.y, TARGET.w, TARGET.h) if k <= 26 else None
+            link.answer = DetectionAnswer(link.answered, link.posted[-1].purpose, k - 1, now[0],
+                                          int(seen is not None), seen, 0.9 if seen else 0.0, 0.03)
+        step(k)
+    assert run.state == TrackState.LOST and run.hidden is not None  # absent, tracked on unseen
+    link.answer = None  # from here on the detector never answers: only the template can show the box
+    runs, states = [], []
+    for k in range(32, 42):
+        s = step(k)
+        runs.append(run._like_run)
+        states.append((s.state, s.event))
+        if s.state == TrackState.TRACKING:
+            break
+    assert states[-1] == (TrackState.TRACKING, "recovered:template"), states
+    back = 32 + len(states) - 1
+    assert back == 33, states  # the second frame back
+    truth = Box(TARGET.x + back, TARGET.y, TARGET.w, TARGET.h)
+    assert s.result.box.iou(truth) > 0.5
+    assert states[-2] == (TrackState.LOST, "") and runs[-2] == 1  # the frame before: like once, not shown
+
+
 def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_its_own_frame(
         models_dir) -> None:
     background = _background()

@@ -64,7 +64,7 @@ logger = logging.getLogger(__name__)
 
 SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
 HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
-RECOVER_FRAMES = 3  # consecutive frames on which a hidden track looks like the target again
+RECOVER_FRAMES = 2  # consecutive frames on which a hidden track looks like the target again
 FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # after the target left at the frame's edge, only the unseen tracker's place can
 # bring it back for this long
