@@ -307,6 +307,51 @@ def test_an_absent_target_walking_back_into_the_unseen_tracker_is_shown_on_its_s
     assert states[-2] == (TrackState.LOST, "") and runs[-2] == 1  # the frame before: like once, not shown
 
 
+def _crossing(second_is_target: bool):  # noqa: ANN202
+    """NanoTrack on the figure walking right (checks agree) until frame 20; from frame 21 the figure
+    stands 120 px to the left, so the track is left on the background. Each check from then on finds
+    someone at the track and, as its neighbour, `second_is_target` the figure, else a patch of the
+    background 120 px to the left. Returns the (frame, state, event, box) steps from frame 21."""
+    background = _background()
+    moved = Box(TARGET.x + 20 - 120, TARGET.y, TARGET.w, TARGET.h)
+    frames = {k: _with_target(background, Box(TARGET.x + k, TARGET.y, TARGET.w, TARGET.h)) if k <= 20
+              else _with_target(background, moved) for k in range(1, 41)}
+    run, link, step, now = _nano_run(frames, verify_interval_s=0.2)
+    run.start(1, frames[1], Box(TARGET.x + 1, TARGET.y, TARGET.w, TARGET.h))
+    run.finish(1, None)
+    steps = []
+    for k in range(2, 41):
+        if link.posted and link.posted[-1].request_id != getattr(link, "answered", 0):
+            request = link.posted[-1]
+            link.answered = request.request_id
+            if k <= 21:  # the check agrees with the track on the figure
+                seen, others = Box(TARGET.x + k - 1, TARGET.y, TARGET.w, TARGET.h), ()
+            else:  # someone at the track (a passer-by), and beside it the figure or nobody like it
+                seen, others = request.box, (moved if second_is_target else Box(moved.x, 20, 24, 48),)
+            link.answer = DetectionAnswer(request.request_id, VERIFY, k - 1, now[0], 1 + len(others), seen,
+                                          0.9, 0.03, others=others)
+        s = step(k)
+        if k >= 21:
+            steps.append((k, s.state, s.event, s.result.box if s.result is not None else None))
+    return steps, moved
+
+
+def test_a_track_left_with_a_passer_by_goes_back_to_the_target_the_check_found_beside_it(
+        models_dir) -> None:
+    """A customer who stands while someone walks past: the track leaves with the passer-by (here it
+    is left on the background), every check finds someone at the track, and beside it the customer,
+    whom the template finds far nearer the target than the track (`TrackRun._crossed`): the track is
+    re-initialised on them (`verify:crossed`). A neighbour the template finds no nearer is no reason."""
+    steps, moved = _crossing(second_is_target=True)
+    crossed = [k for k, _, event, _ in steps if event == "verify:crossed"]
+    assert crossed, steps
+    after = [(k, box) for k, state, _, box in steps if k > crossed[0]]
+    assert after and all(box is not None and box.iou(moved) > 0.5 for _, box in after), after
+    steps, moved = _crossing(second_is_target=False)
+    assert all(event != "verify:crossed" for _, _, event, _ in steps), steps
+    assert all(box is None or box.iou(moved) < 0.1 for _, _, _, box in steps)  # never taken to the figure
+
+
 def test_the_template_calibrates_on_the_frames_after_a_selection_by_time_not_on_its_own_frame(
         models_dir) -> None:
     background = _background()

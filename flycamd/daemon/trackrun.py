@@ -65,6 +65,9 @@ logger = logging.getLogger(__name__)
 SEARCH_INTERVAL_S = 0.05  # pause between acquisition attempts that found nothing
 HISTORY_FRAMES = 256  # tracked boxes kept to compare a detection with the track on its frame
 RECOVER_FRAMES = 2  # consecutive frames on which a hidden track looks like the target again
+CROSS_RATIO = 0.75  # someone beside the track this much nearer the template than the track is the target
+CROSS_MAX_IOU = 0.4  # ... once apart from the track (overlapping it less than this)
+CROSS_MAX_GREY = 0.75  # ... and correlated with the template (grey distance at most this)
 FAR_MARGIN = 2.0  # a re-acquisition this far off the template (in excess over its threshold) is refused
 HIDDEN_HOLD_S = 1.0  # after the target left at the frame's edge, only the unseen tracker's place can
 # bring it back for this long
@@ -480,6 +483,12 @@ class TrackRun:
             track_unlike = self.patches.unlike(track_d)
             if checked is not None and answer.target is not None:
                 target_unlike = self._unlike_on(answer.frame_index, answer.target, frame=checked)
+        crossed = self._crossed(answer, tracked, track_d, track_unlike, checked)
+        if crossed is not None:
+            logger.info("frame %d: the target is beside the track (%s): re-initialising", index, crossed)
+            result = self._init_compensated(answer.frame_index, crossed, index, frame, "verify")
+            self._event = "verify:crossed"
+            return result
         evidence = Evidence(answer.track_distance, answer.target_distance, track_unlike, target_unlike,
                             now=self.clock() if self.patches else None,
                             colour_varies=self.patches is not None and self.patches.colour_varies(),
@@ -514,6 +523,33 @@ class TrackRun:
             self._event = verdict.event
             return result
         return None
+
+    def _crossed(self, answer: DetectionAnswer, tracked: Box | None, track_d: tuple | None,
+                 track_unlike: bool | None, frame: np.ndarray | None) -> Box | None:
+        """Someone a check found beside a track the template finds unlike the target, whom the template
+        finds far nearer the target (grey distance at most `CROSS_RATIO` of the track's and of the
+        check's own detection's): the target, the track having left with someone who walked past them
+        (a customer standing while people pass). None when there is no such one."""
+        if (track_unlike is not True or frame is None or tracked is None or not answer.others
+                or track_d is None or track_d[0] is None):
+            return None
+        nearest = track_d[0]
+        if answer.target is not None:
+            d = self.patches.distance(frame, answer.target, self.extent(answer.target))
+            if d is not None and d[0] is not None:
+                nearest = min(nearest, d[0])
+        best: tuple[float, Box] | None = None
+        for other in answer.others:
+            if other.iou(tracked) >= CROSS_MAX_IOU:
+                continue  # not apart from the track yet: still crossing
+            d = self.patches.distance(frame, other, self.extent(other))
+            if d is None or d[0] is None or d[0] > min(CROSS_RATIO * nearest, CROSS_MAX_GREY):
+                continue
+            if self.patches.unlike(d, FAR_MARGIN) is True:
+                continue  # far off the template (twice the usual excess): someone else after all
+            if best is None or d[0] < best[0]:
+                best = (d[0], other)
+        return None if best is None else best[1]
 
     def _unlike_on(self, index: int, box: Box, margin: float = 1.0,
                    frame: np.ndarray | None = None) -> bool | None:
