@@ -14,7 +14,10 @@ Printed per run: the fraction of frames with a visible target whose centre lies 
 centring error (distance of the ground-truth centre from the view's centre) and, on clips where the
 target is absent on some frames, the fraction of those on which the daemon published a box. Clips
 whose frames the virtual camera cannot play (a subset of an image folder) are named and left out.
-Timing is real: run it on an otherwise idle machine.
+Timing is real: run it on an otherwise idle machine. `--repeat N` runs each clip N times in each mode
+(a row per run: real time varies from run to run), `--track-logs DIR` keeps the daemon's track log of
+every run (`flycamd run --track-log`: per camera frame the published box, the state and the policy's
+event) as DIR/<clip>__<mode>__<alone|policy>__<run>.csv.
 """
 
 from __future__ import annotations
@@ -84,8 +87,9 @@ def starts_outside(box: Any, width: int, height: int, view: tuple[int, int]) -> 
     return box.x < x0 or box.y < y0 or box.x + box.w > x0 + view[0] or box.y + box.h > y0 + view[1]
 
 
-def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
-    """One closed-loop run of the real daemon on `clip`."""
+def run_clip(clip: Any, mode: str, tracker: str, policy: bool, track_log: Path | None = None) -> Any:
+    """One closed-loop run of the real daemon on `clip` (`track_log`: where the daemon writes its track
+    log, `flycamd run --track-log`: per camera frame its box, state and the policy's event)."""
     from flycamd.sim.demo import run_closed_loop_demo
 
     gt = [g.box if g.has_object else None for g in clip.ground_truth]  # a visible frame has a box
@@ -107,6 +111,7 @@ def run_clip(clip: Any, mode: str, tracker: str, policy: bool) -> Any:
         start_centred=starts_outside(first, clip.width, clip.height, view),
         within_clip=True,
         echo=False,
+        daemon_args=["--track-log", str(track_log)] if track_log is not None else [],
     )
 
 
@@ -154,7 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("inputs", nargs="+", help="clips, suite files or folders of clips")
     parser.add_argument("--modes", default=",".join(MODES),
                         help=f"comma-separated control modes (default: {','.join(MODES)})")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs of each clip in each mode, both ways (real time varies: a rare drop shows "
+                             "in some runs only); a table row per run")
+    parser.add_argument("--track-logs", metavar="DIR", type=Path,
+                        help="keep the daemon's track log of every run: "
+                             "DIR/<clip>__<mode>__<alone|policy>__<run>.csv")
     args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error(f"--repeat: {args.repeat}: must be at least 1")
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     bad = [m for m in modes if m not in (*MODES, "vehicle_yaw")]
@@ -167,17 +180,32 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     tracker = resolve_auto(DaemonConfig()).tracker.name  # the tracker the policy runs, for the baseline
+    if args.track_logs is not None:
+        try:
+            args.track_logs.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+
+    def log_path(clip: Any, mode: str, way: str, run: int) -> Path | None:
+        if args.track_logs is None:
+            return None
+        return args.track_logs / f"{clip.name}__{mode}__{way}__{run}.csv"
+
     rows, failed = [], 0
     for clip in clips:
         for mode in modes:
-            try:  # one clip that cannot run (no visible target, a daemon that would not start) is named
-                rows.append(LoopRow(clip.name, mode, run_clip(clip, mode, tracker, False),
-                                    run_clip(clip, mode, tracker, True)))
-            except (FlycamError, OSError, ValueError) as exc:
-                failed += 1
-                print(f"{clip.name} {mode}: failed: {exc}", file=sys.stderr, flush=True)
-                continue
-            print(f"{clip.name} {mode}: done", file=sys.stderr, flush=True)
+            for run in range(1, args.repeat + 1):
+                name = clip.name if args.repeat == 1 else f"{clip.name} #{run}"
+                try:  # a clip that cannot run (no visible target, a daemon that would not start) is named
+                    alone = run_clip(clip, mode, tracker, False, log_path(clip, mode, "alone", run))
+                    policy = run_clip(clip, mode, tracker, True, log_path(clip, mode, "policy", run))
+                    rows.append(LoopRow(name, mode, alone, policy))
+                except (FlycamError, OSError, ValueError) as exc:
+                    failed += 1
+                    print(f"{name} {mode}: failed: {exc}", file=sys.stderr, flush=True)
+                    continue
+                print(f"{name} {mode}: done", file=sys.stderr, flush=True)
     print(format_table(rows, tracker), end="")
     return 1 if failed else 0
 

@@ -110,20 +110,25 @@ def test_demo_policy_needs_the_daemon():
         run_closed_loop_demo(policy=True, use_daemon=False, echo=False)
 
 
-def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monkeypatch, capsys):
+def _two_frame_clip(folder: Path) -> Path:
+    """An OTB-style folder of two 160x90 frames, the target at 10,10,20,30 then 12,10,20,30."""
     import cv2
     import numpy as np
 
+    (folder / "img").mkdir(parents=True)
+    for k in (1, 2):
+        cv2.imwrite(str(folder / "img" / f"{k:04d}.jpg"), np.full((90, 160, 3), 40 * k, np.uint8))
+    (folder / "groundtruth_rect.txt").write_text("10,10,20,30\n12,10,20,30\n")
+    return folder
+
+
+def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monkeypatch, capsys):
     from benchmark import closed_loop
 
     for name in ("good", "bad"):
-        (tmp_path / name / "img").mkdir(parents=True)
-        for k in (1, 2):
-            image = np.full((90, 160, 3), 40 * k, np.uint8)
-            cv2.imwrite(str(tmp_path / name / "img" / f"{k:04d}.jpg"), image)
-        (tmp_path / name / "groundtruth_rect.txt").write_text("10,10,20,30\n12,10,20,30\n")
+        _two_frame_clip(tmp_path / name)
 
-    def fake_run(clip, mode, tracker, policy):  # noqa: ANN001, ANN202 - the real one runs the daemon
+    def fake_run(clip, mode, tracker, policy, track_log=None):  # noqa: ANN001, ANN202 - runs the daemon
         if clip.name == "bad":
             raise ValueError("no frame with a visible ground-truth target")
         return _result(1.0 if policy else 0.5, 1.0, 2.0)
@@ -135,3 +140,53 @@ def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monke
     assert "bad gimbal_angle: failed: no frame with a visible ground-truth target" in err
     assert "| good | gimbal_angle | 50.0 % | 1.00 / 2.00 |  | 100.0 % | 1.00 / 2.00 |  |" in out
     assert "| bad |" not in out
+
+
+def test_repeats_are_a_row_each_and_every_run_keeps_its_track_log(tmp_path, monkeypatch, capsys):
+    from benchmark import closed_loop
+
+    clip = _two_frame_clip(tmp_path / "good")
+    calls = []
+
+    def fake_run(clip, mode, tracker, policy, track_log=None):  # noqa: ANN001, ANN202 - runs the daemon
+        calls.append((mode, policy, track_log))
+        return _result(0.25 * len(calls), 1.0, 2.0)
+
+    monkeypatch.setattr(closed_loop, "run_clip", fake_run)
+    logs = tmp_path / "logs" / "deeper"
+    code = closed_loop.main([str(clip), "--modes", "gimbal_angle", "--repeat", "2",
+                             "--track-logs", str(logs)])
+    out, err = capsys.readouterr()
+    assert code == 0 and logs.is_dir()
+    assert calls == [("gimbal_angle", False, logs / "good__gimbal_angle__alone__1.csv"),
+                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__1.csv"),
+                     ("gimbal_angle", False, logs / "good__gimbal_angle__alone__2.csv"),
+                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__2.csv")]
+    # Runs 1 and 2 inside 25 / 50 % and 75 / 100 %: the means 50 % alone and 75 % with the policy.
+    assert "| good #1 | gimbal_angle | 25.0 % | 1.00 / 2.00 |  | 50.0 % | 1.00 / 2.00 |  |" in out
+    assert "| good #2 | gimbal_angle | 75.0 % | 1.00 / 2.00 |  | 100.0 % | 1.00 / 2.00 |  |" in out
+    assert "| **mean** | | 50.0 % | |  | 75.0 % | |  |" in out
+    assert "good #2 gimbal_angle: done" in err
+
+
+def test_a_run_hands_its_track_log_path_to_the_daemon(tmp_path, monkeypatch):
+    import flycamd.sim.demo
+    from benchmark.closed_loop import run_clip
+    from benchmark.datasets import resolve_inputs
+
+    (clip,) = resolve_inputs([_two_frame_clip(tmp_path / "good")])
+    seen = []
+    monkeypatch.setattr(flycamd.sim.demo, "run_closed_loop_demo", lambda **kw: seen.append(kw) or "ran")
+    assert run_clip(clip, "gimbal_rate", "nano", True, tmp_path / "run.csv") == "ran"
+    assert run_clip(clip, "gimbal_rate", "nano", False) == "ran"
+    assert seen[0]["daemon_args"] == ["--track-log", str(tmp_path / "run.csv")]
+    assert seen[1]["daemon_args"] == []
+    assert (seen[0]["policy"], seen[0]["tracker"], seen[1]["policy"], seen[1]["tracker"]) == (True, "auto",
+                                                                                           False, "nano")
+
+
+def test_a_repeat_below_one_is_one_line_and_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "benchmark.closed_loop", "x", "--repeat", "0"],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "--repeat: 0: must be at least 1" in proc.stderr
+    assert "Traceback" not in proc.stderr
