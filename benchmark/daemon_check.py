@@ -10,6 +10,8 @@ something (or the machine was busy: the daemon's timing is real).
 
 With `--no-select` the daemon acquires the target by itself; the table then also shows how long it
 took to lock on (first frame with IoU >= T_iou after the first visible frame, in seconds of video).
+`--track-logs DIR` keeps the daemon's track log of each clip (`flycamd run --track-log`) as
+DIR/<clip>.csv, to trace where it and the prediction part.
 """
 
 from __future__ import annotations
@@ -86,14 +88,15 @@ def score(gt: list[GroundTruthFrame], results: list[TrackResult | None], t_iou: 
 
 
 def run_daemon(cfg: Any, video: Path, first_box: Box | None, size: tuple[int, int], workdir: Path,
-               timeout_s: float) -> Path:
-    """Run `flycamd run` on the video in real time; the path of its track log."""
+               timeout_s: float, log: Path | None = None) -> Path:
+    """Run `flycamd run` on the video in real time; the path of its track log (`log`, else in
+    `workdir`)."""
     from flycamd.config import replace_path
 
     if first_box is not None:
         cfg = replace_path(cfg, "tracker.initial_box", list(first_box.to_relative(*size)))
     cfg = replace_path(cfg, "source.realtime", True)
-    cfg_file, log = workdir / "daemon.yaml", workdir / "track.csv"
+    cfg_file, log = workdir / "daemon.yaml", log or workdir / "track.csv"
     cfg_file.write_text(yaml.safe_dump(dataclasses.asdict(cfg)))
     cmd = [sys.executable, "-m", "flycamd", "run", "--config", str(cfg_file), "--source", str(video),
            "--track-log", str(log), "--metrics-port", "0"]
@@ -104,8 +107,10 @@ def run_daemon(cfg: Any, video: Path, first_box: Box | None, size: tuple[int, in
     return log
 
 
-def check_clip(clip: Any, cfg: Any, costs: Any, select: bool, t_iou: float) -> dict[str, Any]:
-    """Daemon and pipeline on one clip: coverage, absence honesty, lock-on, for both."""
+def check_clip(clip: Any, cfg: Any, costs: Any, select: bool, t_iou: float,
+               track_log: Path | None = None) -> dict[str, Any]:
+    """Daemon and pipeline on one clip: coverage, absence honesty, lock-on, for both (`track_log`: where
+    the daemon writes its track log, kept; else a temporary file)."""
     from benchmark.pipeline import Pipeline
     from flycamd import trackers
 
@@ -122,7 +127,7 @@ def check_clip(clip: Any, cfg: Any, costs: Any, select: bool, t_iou: float) -> d
         write_lossless(frames, clip.fps, video)
         box = gt[0].box if select else None
         timeout_s = 60 + 3 * len(frames) / clip.fps
-        log = run_daemon(cfg, video, box, (clip.width, clip.height), Path(tmp), timeout_s)
+        log = run_daemon(cfg, video, box, (clip.width, clip.height), Path(tmp), timeout_s, track_log)
         daemon = read_track_log(log, len(frames))
     mask = [r is not None for r in predicted]
     measured: list[TrackResult | None] = [d if m else None for d, m in zip(daemon, mask, strict=True)]
@@ -169,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     """Parse arguments, run every clip, print the table."""
     from benchmark.datasets import resolve_inputs
     from benchmark.pipeline import daemon_config, parse_costs
+    from flycamd.errors import FlycamError
 
     parser = argparse.ArgumentParser(prog="python -m benchmark.daemon_check",
                                      description=__doc__.split("\n")[0])
@@ -179,13 +185,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-select", action="store_true",
                         help="no selection: the daemon acquires by itself")
     parser.add_argument("--t-iou", type=float, default=0.4)
+    parser.add_argument("--track-logs", metavar="DIR", type=Path,
+                        help="keep the daemon's track log of every clip (per frame its box, state and the "
+                             "policy's event): DIR/<clip>.csv")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    cfg = daemon_config(args.config)
-    costs = parse_costs(args.cost)
+    try:
+        cfg = daemon_config(args.config)
+        costs = parse_costs(args.cost)
+        clips = resolve_inputs(args.inputs)
+        if args.track_logs is not None:
+            args.track_logs.mkdir(parents=True, exist_ok=True)
+    except FlycamError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     rows = []
-    for clip in resolve_inputs(args.inputs):
-        rows.append(check_clip(clip, cfg, costs, not args.no_select, args.t_iou))
+    for clip in clips:
+        log = args.track_logs / f"{clip.name}.csv" if args.track_logs is not None else None
+        rows.append(check_clip(clip, cfg, costs, not args.no_select, args.t_iou, log))
         print(f"{clip.name}: done", file=sys.stderr, flush=True)
     print(f"tracker {cfg.tracker.name}, detector {cfg.detector.name}, prediction costs {costs.describe()}")
     print(format_table(rows, not args.no_select), end="")
