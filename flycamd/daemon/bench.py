@@ -33,6 +33,7 @@ import cv2
 
 from flycamd import gt_formats, trackers
 from flycamd.core import Box
+from flycamd.errors import FlycamError
 
 
 def default_clip() -> Path:
@@ -164,6 +165,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-s", type=float, default=8.0, help="length of the latency run")
     parser.add_argument("--repeats", type=int, default=1, help="best of N runs of each rate (noisy machines)")
     args = parser.parse_args(argv)
+    names = [n.strip() for n in args.trackers.split(",") if n.strip()]
+    try:
+        for name in names:
+            trackers.get_spec(name)
+    except FlycamError as exc:
+        parser.error(f"--trackers: {exc}")
+    if not names:
+        parser.error("--trackers: give at least one tracker, e.g. nano,csrt")
+    if not args.clip.is_file():
+        parser.error(f"--clip {args.clip}: no such video file")
+    box_parts = args.box.split(",") if args.box else []
+    try:
+        box_values = [float(v) for v in box_parts]
+    except ValueError:
+        box_values = []
+    if args.box and (len(box_values) != 4 or box_values[2] <= 0 or box_values[3] <= 0):
+        parser.error(f"--box {args.box!r}: expected x,y,w,h in pixels, w and h > 0")
     cap = cv2.VideoCapture(str(args.clip))
     frames = []
     while True:
@@ -175,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     if not frames:
         raise SystemExit(f"{args.clip}: no frames")
     height, width = frames[0].shape[:2]
-    box = Box(*(float(v) for v in args.box.split(","))) if args.box else first_box(args.clip, width, height)
+    box = Box(*box_values) if args.box else first_box(args.clip, width, height)
     rel_box = box.to_relative(width, height)
     print(
         f"clip {args.clip} ({len(frames)} frames, {width}x{height}); first box {box}; {os.cpu_count()} CPUs"
@@ -187,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     with tempfile.TemporaryDirectory(prefix="flycamd-bench-") as tmp_name:
         tmp = Path(tmp_name)
-        for name in args.trackers.split(","):
+        for name in names:
             first = Box(*box.to_cv())
             plain_fps = decoding_fps = daemon_fps = daemon_dec_fps = 0.0
             for _ in range(max(1, args.repeats)):
