@@ -517,6 +517,11 @@ if __name__ == "__main__":
     parser.add_argument("--measure-costs", metavar="CLIP", required=True,
                         help="a video file (e.g. ../shared/data/seedfmt/Person12.mp4)")
     args = parser.parse_args()
-    for key, seconds in measure_costs(args.measure_costs).items():
+    try:
+        measured = measure_costs(args.measure_costs)
+    except FlycamError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    for key, seconds in measured.items():
         print(f"{key}: {seconds * 1e3:.1f} ms")
     sys.exit(0)

@@ -221,3 +221,18 @@ def test_motion_compensated_search_keeps_a_fast_rider_on_a_slow_computer(data_di
     assert sum(iou < 0.1 for iou in bare) >= 15, bare
     assert min(shifted) >= 0.4, shifted
     assert min(on_target()) >= 0.4  # the default
+
+
+def test_measuring_costs_on_a_file_that_is_no_video_is_one_line_and_exit_2(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    junk = tmp_path / "clip.mp4"
+    junk.write_text("not a video")
+    repo = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-m", "benchmark.pipeline", "--measure-costs", str(junk)],
+                          capture_output=True, text=True, timeout=60, cwd=repo)
+    assert proc.returncode == 2
+    assert f"error: {junk}: cannot read frames to measure costs" in proc.stderr
+    assert "Traceback" not in proc.stderr
