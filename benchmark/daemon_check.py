@@ -194,14 +194,15 @@ def main(argv: list[str] | None = None) -> int:
         cfg = daemon_config(args.config)
         costs = parse_costs(args.cost)
         clips = resolve_inputs(args.inputs)
-        if args.track_logs is not None:
-            args.track_logs.mkdir(parents=True, exist_ok=True)
     except FlycamError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:
-        print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+    if args.track_logs is not None:
+        try:
+            args.track_logs.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     rows = []
     for clip in clips:
         log = args.track_logs / f"{clip.name}.csv" if args.track_logs is not None else None

@@ -477,13 +477,14 @@ class TrackRun:
         if self.state != TrackState.TRACKING:
             return None
         tracked, score, track_d = self._track_at(answer.frame_index)
-        track_unlike = target_unlike = checked = None
+        track_unlike = target_unlike = checked = target_d = None
         if self.patches is not None and tracked is not None:
             checked = self.read_frame(answer.frame_index)
             track_unlike = self.patches.unlike(track_d)
             if checked is not None and answer.target is not None:
-                target_unlike = self._unlike_on(answer.frame_index, answer.target, frame=checked)
-        crossed = self._crossed(answer, tracked, track_d, track_unlike, checked)
+                target_d = self.patches.distance(checked, answer.target, self.extent(answer.target))
+                target_unlike = self.patches.unlike(target_d)
+        crossed = self._crossed(answer, tracked, track_d, target_d, track_unlike, checked)
         if crossed is not None:
             logger.info("frame %d: the target is beside the track (%s): re-initialising", index, crossed)
             result = self._init_compensated(answer.frame_index, crossed, index, frame, "verify")
@@ -525,19 +526,17 @@ class TrackRun:
         return None
 
     def _crossed(self, answer: DetectionAnswer, tracked: Box | None, track_d: tuple | None,
-                 track_unlike: bool | None, frame: np.ndarray | None) -> Box | None:
+                 target_d: tuple | None, track_unlike: bool | None, frame: np.ndarray | None) -> Box | None:
         """Someone a check found beside a track the template finds unlike the target, whom the template
-        finds far nearer the target (grey distance at most `CROSS_RATIO` of the track's and of the
-        check's own detection's): the target, the track having left with someone who walked past them
-        (a customer standing while people pass). None when there is no such one."""
+        finds far nearer the target (grey distance at most `CROSS_RATIO` of the track's, `track_d`, and
+        of the check's own detection's, `target_d`): the target, the track having left with someone who
+        walked past them (a customer standing while people pass). None when there is no such one."""
         if (track_unlike is not True or frame is None or tracked is None or not answer.others
                 or track_d is None or track_d[0] is None):
             return None
         nearest = track_d[0]
-        if answer.target is not None:
-            d = self.patches.distance(frame, answer.target, self.extent(answer.target))
-            if d is not None and d[0] is not None:
-                nearest = min(nearest, d[0])
+        if target_d is not None and target_d[0] is not None:
+            nearest = min(nearest, target_d[0])
         best: tuple[float, Box] | None = None
         for other in answer.others:
             if other.iou(tracked) >= CROSS_MAX_IOU:
