@@ -38,7 +38,7 @@ detector:
   conf_threshold: 0.4
   # IoU above which overlapping detections are merged (>= 0.0; <= 1.0)
   nms_iou: 0.45
-  # class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); the first is what acquisition without a selection looks for; a selected target's class is learnt
+  # class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); acquisition without a selection looks for the first, and at the frame's centre, where it finds none, for the others in this order; a selected target's class is learnt
   classes: [0, 1, 2, 3]
   # network input size in pixels (null: the model's own) (>= 32; <= 4096)
   input_size: null

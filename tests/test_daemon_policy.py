@@ -468,6 +468,36 @@ def test_a_search_without_a_last_box_looks_at_the_frame_centre_at_native_resolut
     assert np.array_equal(whole, frame)
 
 
+def test_a_first_search_takes_a_person_anywhere_else_the_first_class_found_at_the_frame_centre() -> None:
+    from flycamd.daemon.detector import DetectorService
+
+    frame = np.zeros((240, 320, 3), np.uint8)  # smaller than the crop: the centre crop is the frame
+    car = Detection(Box(10, 100, 90, 40), 2, 0.9)
+    bike = Detection(Box(150, 100, 30, 35), 1, 0.6)  # a rider in the air, boxed with the bike
+    spectator = Detection(Box(250, 90, 15, 40), 0, 0.45)
+
+    class Scripted:  # a detector that finds these on any image
+        input_size = 416
+        found: list = []
+
+        def detect(self, image: np.ndarray) -> list:
+            return list(self.found)
+
+    service = DetectorService(Scripted(), DaemonConfig())  # detector.classes [0, 1, 2, 3]
+    centre = DetectionRequest(1, ACQUIRE, None, full_frame=False)
+    whole = DetectionRequest(2, ACQUIRE, None, full_frame=True)
+    Scripted.found = [car, bike]  # no person: the bicycle (class 1) comes before the car (class 2)
+    assert service.answer(centre, 1, frame, 0.0).target == bike.box
+    assert service.answer(whole, 2, frame, 0.1).target is None  # the whole frame: a person or nobody
+    Scripted.found = [car]
+    assert service.answer(centre, 3, frame, 0.2).target == car.box
+    Scripted.found = [car, bike, spectator]  # a person, however unsure, comes first
+    assert service.answer(centre, 4, frame, 0.3).target == spectator.box
+    assert service.answer(whole, 5, frame, 0.4).target == spectator.box
+    Scripted.found = []
+    assert service.answer(centre, 6, frame, 0.5).target is None
+
+
 def test_someone_else_found_while_neither_template_vouches_for_the_track_counts_as_a_miss() -> None:
     v = Verification(_reinit(confident_score=0.5, absence_checks=2, absence_span_s=0.15,
                              verify_interval_s=0.6, verify_failures=2, disagree_conf=0.5))

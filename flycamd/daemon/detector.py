@@ -308,6 +308,13 @@ def pick_target(
     return ranked[0] if ranked else None
 
 
+def first_class_found(detections: list, classes: tuple[int, ...]) -> tuple[int, ...]:
+    """Acquisition without a selection: the first of `classes` (in the configured order) that any of
+    `detections` is, alone (a person before a bicycle before a car); the first class when none is."""
+    found = {d.class_id for d in detections}
+    return next(((c,) for c in classes if c in found), classes[:1])
+
+
 def neighbours(detections: list, target: Detection, box: Box, classes: tuple[int, ...]) -> list[Detection]:
     """Verify: the other detections of the target's classes that overlap the track's `box` or the
     `target` (someone crossing, a group), most confident first, at most `MAX_OTHERS`."""
@@ -385,8 +392,9 @@ class DetectorService:
     its template (`DetectionRequest.judged`); without that, re-acquiring it is left to the tracker's
     own recovery: nothing would tell it from whoever else is in the gate. The target's class is
     learnt from the first check that agrees with the track (the ground station may select a car as
-    well as a person); until then a search without a box looks for the first of `detector.classes`,
-    anything else for any of them.
+    well as a person); until then a search without a box looks for the first of `detector.classes`
+    on the whole frame and, in the crop at the frame's centre, for the first of them found there
+    (`first_class_found`); anything else for any of them.
     """
 
     def __init__(self, detector: object, cfg: DaemonConfig) -> None:
@@ -424,6 +432,10 @@ class DetectorService:
         inference_s = timer() - start
         if self.target_class is not None:
             classes: tuple[int, ...] = (self.target_class,)
+        elif request.purpose == ACQUIRE and request.box is None and not request.full_frame:
+            # The frame's centre, where the camera is pointed at its customer: a person there, else
+            # the next class found (a rider in the air is often boxed as their bike, a car is a car).
+            classes = first_class_found(detections, self.classes)
         elif request.purpose == ACQUIRE and request.box is None:
             classes = self.classes[:1]
         else:

@@ -123,8 +123,9 @@ class DetectorSettings:
     nms_iou: float = opt(0.45, "IoU above which overlapping detections are merged", min=0.0, max=1.0)
     classes: list[int] = opt(
         [0, 1, 2, 3],
-        "class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); the first "
-        "is what acquisition without a selection looks for; a selected target's class is learnt",
+        "class ids that can be the target (COCO: 0 person, 1 bicycle, 2 car, 3 motorcycle); acquisition "
+        "without a selection looks for the first, and at the frame's centre, where it finds none, for "
+        "the others in this order; a selected target's class is learnt",
     )
     input_size: int | None = opt(
         None, "network input size in pixels (null: the model's own)", min=32, max=4096
