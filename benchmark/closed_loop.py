@@ -153,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     from flycamd.daemon.defaults import resolve_auto
     from flycamd.daemon.settings import DaemonConfig
     from flycamd.errors import FlycamError
+    from flycamd.fileio import make_folder
 
     parser = argparse.ArgumentParser(prog="python -m benchmark.closed_loop",
                                      description=__doc__.split("\n")[0])
@@ -176,16 +177,12 @@ def main(argv: list[str] | None = None) -> int:
                      f"{', '.join((*MODES, 'vehicle_yaw'))}")
     try:
         clips = closed_loop_clips(resolve_inputs(args.inputs))
+        if args.track_logs is not None:
+            make_folder(args.track_logs, "--track-logs")
     except FlycamError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     tracker = resolve_auto(DaemonConfig()).tracker.name  # the tracker the policy runs, for the baseline
-    if args.track_logs is not None:
-        try:
-            args.track_logs.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
 
     def log_path(clip: Any, mode: str, way: str, run: int) -> Path | None:
         if args.track_logs is None:

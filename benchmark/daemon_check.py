@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     from benchmark.datasets import resolve_inputs
     from benchmark.pipeline import daemon_config, parse_costs
     from flycamd.errors import FlycamError
+    from flycamd.fileio import make_folder
 
     parser = argparse.ArgumentParser(prog="python -m benchmark.daemon_check",
                                      description=__doc__.split("\n")[0])
@@ -194,15 +195,11 @@ def main(argv: list[str] | None = None) -> int:
         cfg = daemon_config(args.config)
         costs = parse_costs(args.cost)
         clips = resolve_inputs(args.inputs)
+        if args.track_logs is not None:
+            make_folder(args.track_logs, "--track-logs")
     except FlycamError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.track_logs is not None:
-        try:
-            args.track_logs.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"error: --track-logs {args.track_logs}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
     rows = []
     for clip in clips:
         log = args.track_logs / f"{clip.name}.csv" if args.track_logs is not None else None

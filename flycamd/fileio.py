@@ -7,6 +7,17 @@ import tempfile
 from pathlib import Path
 
 
+def make_folder(path: Path, option: str) -> None:
+    """Create the folder `path` that the command-line `option` names (and its parents); a FlycamError
+    naming both where it cannot be created."""
+    from flycamd.errors import FlycamError
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FlycamError(f"{option} {path}: {exc.strerror or exc}") from exc
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)

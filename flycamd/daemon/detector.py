@@ -432,12 +432,10 @@ class DetectorService:
         inference_s = timer() - start
         if self.target_class is not None:
             classes: tuple[int, ...] = (self.target_class,)
-        elif request.purpose == ACQUIRE and request.box is None and not request.full_frame:
-            # The frame's centre, where the camera is pointed at its customer: a person there, else
-            # the next class found (a rider in the air is often boxed as their bike, a car is a car).
-            classes = first_class_found(detections, self.classes)
         elif request.purpose == ACQUIRE and request.box is None:
-            classes = self.classes[:1]
+            # The whole frame: a person. The frame's centre, where the camera is pointed at its customer:
+            # a person there, else the next class found (a rider in the air is often boxed as their bike).
+            classes = self.classes[:1] if request.full_frame else first_class_found(detections, self.classes)
         else:
             classes = self.classes
         others: list = []
