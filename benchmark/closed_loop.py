@@ -87,9 +87,11 @@ def starts_outside(box: Any, width: int, height: int, view: tuple[int, int]) -> 
     return box.x < x0 or box.y < y0 or box.x + box.w > x0 + view[0] or box.y + box.h > y0 + view[1]
 
 
-def run_clip(clip: Any, mode: str, tracker: str, policy: bool, track_log: Path | None = None) -> Any:
+def run_clip(clip: Any, mode: str, tracker: str, policy: bool, track_log: Path | None = None,
+             control: Any = None) -> Any:
     """One closed-loop run of the real daemon on `clip` (`track_log`: where the daemon writes its track
-    log, `flycamd run --track-log`: per camera frame its box, state and the policy's event)."""
+    log, `flycamd run --track-log`: per camera frame its box, state and the policy's event; `control`:
+    the daemon's control settings, default the defaults; the mode and camera are the rig's)."""
     from flycamd.sim.demo import run_closed_loop_demo
 
     gt = [g.box if g.has_object else None for g in clip.ground_truth]  # a visible frame has a box
@@ -106,6 +108,7 @@ def run_clip(clip: Any, mode: str, tracker: str, policy: bool, track_log: Path |
         clip_fps=float(clip.fps),
         tracker="auto" if policy else tracker,
         use_daemon=True,
+        control=control,
         policy=policy,
         max_s=clip.n_frames / float(clip.fps) + SETUP_S,
         start_centred=starts_outside(first, clip.width, clip.height, view),
@@ -147,6 +150,19 @@ def format_table(rows: list[LoopRow], tracker: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def control_settings(items: list[str]) -> Any:
+    """The daemon's control settings with `--param control.KEY=VALUE` overrides, validated as the daemon's
+    config is (FlycamError naming the item for a key of another section or a bad value)."""
+    from benchmark.cli import split_daemon_params
+    from benchmark.pipeline import daemon_config
+    from flycamd.errors import FlycamError
+
+    for item in items:
+        if not item.startswith("control.") or "=" not in item:
+            raise FlycamError(f"--param {item!r}: expected control.KEY=VALUE, e.g. control.coast_s=0")
+    return daemon_config(None, split_daemon_params(items)[1]).control
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, run every clip in every mode both ways, print the table."""
     from benchmark.datasets import resolve_inputs
@@ -166,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--track-logs", metavar="DIR", type=Path,
                         help="keep the daemon's track log of every run: "
                              "DIR/<clip>__<mode>__<alone|policy>__<run>.csv")
+    parser.add_argument("--param", action="append", default=[], metavar="control.KEY=VALUE",
+                        help="a control setting of the daemon in both ways (e.g. control.coast_s=0, "
+                             "control.pid.kp=2.5); repeatable")
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error(f"--repeat: {args.repeat}: must be at least 1")
@@ -176,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--modes: unknown mode(s) {', '.join(bad) or '(none)'}; choose from "
                      f"{', '.join((*MODES, 'vehicle_yaw'))}")
     try:
+        control = control_settings(args.param)
         clips = closed_loop_clips(resolve_inputs(args.inputs))
         if args.track_logs is not None:
             make_folder(args.track_logs, "--track-logs")
@@ -195,8 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             for run in range(1, args.repeat + 1):
                 name = clip.name if args.repeat == 1 else f"{clip.name} #{run}"
                 try:  # a clip that cannot run (no visible target, a daemon that would not start) is named
-                    alone = run_clip(clip, mode, tracker, False, log_path(clip, mode, "alone", run))
-                    policy = run_clip(clip, mode, tracker, True, log_path(clip, mode, "policy", run))
+                    alone = run_clip(clip, mode, tracker, False, log_path(clip, mode, "alone", run), control)
+                    policy = run_clip(clip, mode, tracker, True, log_path(clip, mode, "policy", run), control)
                     rows.append(LoopRow(name, mode, alone, policy))
                 except (FlycamError, OSError, ValueError) as exc:
                     failed += 1

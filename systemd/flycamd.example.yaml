@@ -188,8 +188,8 @@ control:
   stale_after_s: 0.5
   # a gap between measurements longer than this resets the I and D terms (>= 0.01; <= 10.0)
   i_reset_gap_s: 0.5
-  # after a loss, keep following the predicted motion this long, seconds (>= 0.0; <= 30.0)
-  coast_s: 1.0
+  # after a loss, keep following the predicted motion this long, seconds (0: hold the pose at once; the re-acquisition gate is in the view's pixels, so a view that moves on after the loss moves away from where the target is looked for) (>= 0.0; <= 30.0)
+  coast_s: 0.0
   # time constant of the coasting rate's exponential decay, seconds (>= 0.01; <= 30.0)
   coast_decay_s: 0.5
   # time in 'lost' (zero rates, hold) before search or idle, seconds (>= 0.0; <= 600.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,8 +19,16 @@ from benchmark.closed_loop import (
     starts_outside,
     view_for,
 )
-from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
+from flycamd.config import load
+from flycamd.control.settings import (
+    CameraModelSettings,
+    ControlSettings,
+    MavlinkSettings,
+    PidSettings,
+    SearchSettings,
+)
 from flycamd.core import Box
+from flycamd.daemon.settings import DaemonConfig
 from flycamd.sim.demo import CentringResult, demo_config, run_closed_loop_demo
 
 REPO = Path(__file__).resolve().parent.parent
@@ -95,11 +104,38 @@ def test_the_policy_run_keeps_the_daemon_defaults_and_the_other_turns_the_detect
     yaml.safe_dump(policy)  # what the demo writes for `flycamd run --config`
 
 
+def test_the_control_settings_given_to_the_rig_reach_the_daemon():
+    control = ControlSettings(mode="gimbal_rate", coast_s=0.5, camera=CameraModelSettings(hfov_deg=30.0),
+                              pid=PidSettings(kp=2.5), search=SearchSettings(enabled=True))
+    cfg = demo_config("virtualcam:x", "auto", [0.1, 0.2, 0.3, 0.4], control,
+                      MavlinkSettings(connection="udpout:127.0.0.1:1"), policy=True)
+    assert cfg["control"] == {"enabled": True, "mode": "gimbal_rate", "coast_s": 0.5, "pid": {"kp": 2.5},
+                              "search": {"enabled": True}, "camera": {"hfov_deg": 30.0}}
+    loaded = load(DaemonConfig, yaml.safe_dump(cfg), "demo.yaml")  # what `flycamd run --config` reads
+    assert loaded.control == replace(control, enabled=True)
+
+
 def test_bad_modes_are_one_line_and_exit_2():
     proc = subprocess.run([sys.executable, "-m", "benchmark.closed_loop", "x", "--modes", "gimbal_spin"],
                           capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2 and "unknown mode(s) gimbal_spin" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_control_params_are_checked_as_the_daemon_config_is():
+    from benchmark.closed_loop import control_settings
+    from flycamd.errors import FlycamError
+
+    got = control_settings(["control.coast_s=1", "control.pid.kp=2.5"])
+    assert got == replace(ControlSettings(), coast_s=1.0, pid=PidSettings(kp=2.5))
+    with pytest.raises(FlycamError, match="expected control.KEY=VALUE"):
+        control_settings(["reinit.appearance_max_distance=0.5"])
+    with pytest.raises(FlycamError, match="control.coast_s: must be >= 0.0"):
+        control_settings(["control.coast_s=-1"])
+    proc = subprocess.run([sys.executable, "-m", "benchmark.closed_loop", "x", "--param", "control.nope=1"],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "unknown key 'control.nope'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_demo_policy_needs_the_daemon():
@@ -128,7 +164,7 @@ def test_a_clip_that_cannot_run_is_named_and_the_others_are_kept(tmp_path, monke
     for name in ("good", "bad"):
         _two_frame_clip(tmp_path / name)
 
-    def fake_run(clip, mode, tracker, policy, track_log=None):  # noqa: ANN001, ANN202 - runs the daemon
+    def fake_run(clip, mode, tracker, policy, track_log=None, control=None):  # noqa: ANN001, ANN202 - the daemon
         if clip.name == "bad":
             raise ValueError("no frame with a visible ground-truth target")
         return _result(1.0 if policy else 0.5, 1.0, 2.0)
@@ -148,20 +184,20 @@ def test_repeats_are_a_row_each_and_every_run_keeps_its_track_log(tmp_path, monk
     clip = _two_frame_clip(tmp_path / "good")
     calls = []
 
-    def fake_run(clip, mode, tracker, policy, track_log=None):  # noqa: ANN001, ANN202 - runs the daemon
-        calls.append((mode, policy, track_log))
+    def fake_run(clip, mode, tracker, policy, track_log=None, control=None):  # noqa: ANN001, ANN202 - the daemon
+        calls.append((mode, policy, track_log, control.coast_s))
         return _result(0.25 * len(calls), 1.0, 2.0)
 
     monkeypatch.setattr(closed_loop, "run_clip", fake_run)
     logs = tmp_path / "logs" / "deeper"
     code = closed_loop.main([str(clip), "--modes", "gimbal_angle", "--repeat", "2",
-                             "--track-logs", str(logs)])
+                             "--track-logs", str(logs), "--param", "control.coast_s=0.25"])
     out, err = capsys.readouterr()
     assert code == 0 and logs.is_dir()
-    assert calls == [("gimbal_angle", False, logs / "good__gimbal_angle__alone__1.csv"),
-                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__1.csv"),
-                     ("gimbal_angle", False, logs / "good__gimbal_angle__alone__2.csv"),
-                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__2.csv")]
+    assert calls == [("gimbal_angle", False, logs / "good__gimbal_angle__alone__1.csv", 0.25),
+                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__1.csv", 0.25),
+                     ("gimbal_angle", False, logs / "good__gimbal_angle__alone__2.csv", 0.25),
+                     ("gimbal_angle", True, logs / "good__gimbal_angle__policy__2.csv", 0.25)]
     # Runs 1 and 2 inside 25 / 50 % and 75 / 100 %: the means 50 % alone and 75 % with the policy.
     assert "| good #1 | gimbal_angle | 25.0 % | 1.00 / 2.00 |  | 50.0 % | 1.00 / 2.00 |  |" in out
     assert "| good #2 | gimbal_angle | 75.0 % | 1.00 / 2.00 |  | 100.0 % | 1.00 / 2.00 |  |" in out

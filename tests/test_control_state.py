@@ -98,6 +98,20 @@ def test_loss_state_machine_with_fake_clock():
     ]
 
 
+@pytest.mark.parametrize("mode", ["gimbal_angle", "gimbal_rate"])
+def test_by_default_a_loss_holds_at_once_whatever_the_target_was_doing(mode):
+    c = Controller(ControlSettings(enabled=True, mode=mode, camera=CameraModelSettings(hfov_deg=90.0)))
+    # The target moving right at 28.6 deg/s (error 0 -> atan(16/320) in 0.1 s), the gimbal still.
+    for t in (0.0, 0.05, 0.1, 0.15, 0.2):
+        c.gimbal.add(Attitude(t, 0.0, 0.0))
+    c.step(rec(1, 0.0, 320.0), 0.0)
+    assert not c.step(rec(2, 0.1, 336.0), 0.1).is_zero
+    cmd = c.step(rec(3, 0.15, None), 0.15)
+    assert c.state is ControlState.LOST and cmd.is_zero  # zero rates: hold (a pose stays where it is)
+    assert [(a.value, b.value) for _, a, b, _ in c.transitions] == [("idle", "tracking"),
+                                                                    ("tracking", "lost")]
+
+
 def test_coasting_follows_the_estimated_motion_and_decays():
     c = Controller(
         cfg(pid=PidSettings(kp=0.0, ki=0.0, kd=0.0, deadband_deg=0.0, ff_gain=1.0), velocity_filter_s=0.0)

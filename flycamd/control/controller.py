@@ -6,6 +6,7 @@
 Target-loss state machine::
 
     idle --good record--> tracking --record without box--> coasting --coast_s--> lost
+                                   (coast_s 0, the default: tracking --record without box--> lost)
     lost --lost_hold_s--> search (if enabled, bounded: duration_s) --> idle      (else lost -> idle)
     any state --good record--> tracking;  tracking/coasting/search --stale stream--> lost (zero rates)
     any state --pilot takeover--> backoff (send nothing) --enable()--> idle
@@ -234,8 +235,10 @@ class Controller:
             self._measure(record, now)
             if self.state is not ControlState.TRACKING:
                 self._set_state(ControlState.TRACKING, now, "target in view")
-        elif self.state is ControlState.TRACKING:
-            self._set_state(ControlState.COASTING, now, "target lost by the tracker")
+        elif self.state is ControlState.TRACKING:  # coast_s 0 (the default): hold at once
+            coasting = self.cfg.coast_s > 0
+            self._set_state(ControlState.COASTING if coasting else ControlState.LOST, now,
+                            "target lost by the tracker")
 
     # --- output ---------------------------------------------------------------------------------------
     def step(self, record: TrackRecord | None, now: float) -> Command:

@@ -94,7 +94,12 @@ class ControlSettings:
         0.5, "a gap between measurements longer than this resets the I and D terms", min=0.01, max=10.0
     )
     coast_s: float = opt(
-        1.0, "after a loss, keep following the predicted motion this long, seconds", min=0.0, max=30.0
+        0.0,
+        "after a loss, keep following the predicted motion this long, seconds (0: hold the pose at once; "
+        "the re-acquisition gate is in the view's pixels, so a view that moves on after the loss moves "
+        "away from where the target is looked for)",
+        min=0.0,
+        max=30.0,
     )
     coast_decay_s: float = opt(
         0.5, "time constant of the coasting rate's exponential decay, seconds", min=0.01, max=30.0

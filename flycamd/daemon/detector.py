@@ -353,14 +353,24 @@ def _ranked(candidates: list, request: DetectionRequest, frame: np.ndarray, appe
     size = (frame.shape[1], frame.shape[0])
     scored = [(appearance.distance(frame, d.box), d) for d in candidates]
     matching = [(dist, d) for dist, d in scored if dist <= appearance.max_distance]
-    logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],
-                 len(appearance.views))
-    if request.box is not None:
+    if request.box is None:
+        logger.debug("acquire: appearance distances %s (%d views)", [round(x, 2) for x, _ in scored],
+                     len(appearance.views))
+    else:
         shape = appearance.shape or request.box  # the last box may have drifted out of shape
-        matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
         centres = [request.box] + ([request.placed] if request.placed is not None else [])
-        gated = [(dist, d) for dist, d in matching
-                 if any(in_widened_gate(d, centre, request, gate_growth_per_s, size) for centre in centres)]
+
+        def gate(d: Detection) -> bool:
+            return any(in_widened_gate(d, centre, request, gate_growth_per_s, size) for centre in centres)
+
+        if logger.isEnabledFor(logging.DEBUG):  # per candidate: box, colour distance, shape ok, in the gate
+            seen = [([round(v) for v in _cells(d.box)], round(dist, 2), similar_shape(d.box, shape), gate(d))
+                    for dist, d in scored]
+            logger.debug("acquire around %s (lost %.1f s, reach %.0f px, %d views): %s",
+                         [round(v) for v in _cells(request.box)], request.lost_s, request.reach_px,
+                         len(appearance.views), seen)
+        matching = [(dist, d) for dist, d in matching if similar_shape(d.box, shape)]
+        gated = [(dist, d) for dist, d in matching if gate(d)]
         if gated:
             gated.sort(key=lambda t: (match_score(t[1], request.box) - t[0], t[1].confidence), reverse=True)
             return [d for _, d in gated]

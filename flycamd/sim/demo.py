@@ -24,7 +24,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -334,6 +334,20 @@ def _to_view(box: Box, camera: VirtualCamera, pitch: float, yaw: float) -> Box:
     return Box(box.x - x0, box.y - y0, box.w, box.h)
 
 
+def _changed(settings: Any, default: Any) -> dict[str, Any]:
+    """The fields of the settings dataclass `settings` that differ from `default`'s, nested as in a config
+    file (sections as dicts, tuples as lists)."""
+    out: dict[str, Any] = {}
+    for f in fields(settings):
+        value, base = getattr(settings, f.name), getattr(default, f.name)
+        if is_dataclass(value):
+            if sub := _changed(value, base):
+                out[f.name] = sub
+        elif value != base:
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
 def demo_config(
     spec: str,
     tracker: str,
@@ -343,14 +357,17 @@ def demo_config(
     policy: bool = False,
 ) -> dict[str, Any]:
     """The `flycamd run` config of a closed-loop run: the virtual camera `spec`, the target selected at
-    `initial_box` (normalised x, y, w, h, as a ground station gives it), control on.
+    `initial_box` (normalised x, y, w, h, as a ground station gives it), control on, as `control` says
+    (the settings that differ from the defaults are written).
 
     Without `policy` the detector neither acquires nor checks: the tracker alone follows the selection;
     with it, the daemon's defaults decide (checks, absence, re-acquisition)."""
+    changed = _changed(control, ControlSettings())  # every other control setting reaches the daemon
+    camera = {**changed.pop("camera", {}), "hfov_deg": control.camera.hfov_deg}
     cfg: dict[str, Any] = {
         "source": {"spec": spec},
         "tracker": {"name": tracker, "initial_box": initial_box},
-        "control": {"enabled": True, "mode": control.mode, "camera": {"hfov_deg": control.camera.hfov_deg}},
+        "control": {**changed, "enabled": True, "mode": control.mode, "camera": camera},
         "mavlink": {"connection": mav.connection, "profile": mav.profile},
         "metrics": {"port": 0},
     }
