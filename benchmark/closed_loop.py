@@ -150,6 +150,9 @@ def format_table(rows: list[LoopRow], tracker: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+RIG_KEYS = ("control.enabled", "control.mode")  # with control.camera.*: what the rig itself sets
+
+
 def control_settings(items: list[str]) -> Any:
     """The daemon's control settings with `--param control.KEY=VALUE` overrides, validated as the daemon's
     config is (FlycamError naming the item for a key of another section or a bad value)."""
@@ -160,6 +163,9 @@ def control_settings(items: list[str]) -> Any:
     for item in items:
         if not item.startswith("control.") or "=" not in item:
             raise FlycamError(f"--param {item!r}: expected control.KEY=VALUE, e.g. control.coast_s=0")
+        if item.partition("=")[0] in RIG_KEYS or item.startswith("control.camera."):
+            raise FlycamError(f"--param {item!r}: the rig sets control.enabled, the mode (--modes) and "
+                              "the camera (its view)")
     return daemon_config(None, split_daemon_params(items)[1]).control
 
 
@@ -183,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="keep the daemon's track log of every run: "
                              "DIR/<clip>__<mode>__<alone|policy>__<run>.csv")
     parser.add_argument("--param", action="append", default=[], metavar="control.KEY=VALUE",
-                        help="a control setting of the daemon in both ways (e.g. control.coast_s=0, "
+                        help="a control setting of the daemon in both ways (e.g. control.coast_s=1, "
                              "control.pid.kp=2.5); repeatable")
     args = parser.parse_args(argv)
     if args.repeat < 1:

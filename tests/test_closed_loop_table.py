@@ -130,6 +130,9 @@ def test_control_params_are_checked_as_the_daemon_config_is():
     assert got == replace(ControlSettings(), coast_s=1.0, pid=PidSettings(kp=2.5))
     with pytest.raises(FlycamError, match="expected control.KEY=VALUE"):
         control_settings(["reinit.appearance_max_distance=0.5"])
+    for rig in ("control.mode=gimbal_rate", "control.enabled=false", "control.camera.hfov_deg=60"):
+        with pytest.raises(FlycamError, match="the rig sets"):
+            control_settings([rig])
     with pytest.raises(FlycamError, match="control.coast_s: must be >= 0.0"):
         control_settings(["control.coast_s=-1"])
     proc = subprocess.run([sys.executable, "-m", "benchmark.closed_loop", "x", "--param", "control.nope=1"],
