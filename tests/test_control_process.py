@@ -48,6 +48,17 @@ def _feed(records, seconds: float, start_index: int = 1) -> int:
     return i
 
 
+def _feed_lost(records, seconds: float, start_index: int) -> None:
+    """Records of a target the tracker has lost (no box), at 30 fps."""
+    end, i = time.monotonic() + seconds, start_index
+    while time.monotonic() < end:
+        with contextlib.suppress(queue.Full):
+            records.put_nowait(TrackRecord(i, time.monotonic(), None, False, None, TrackState.LOST, 0.005,
+                                           640, 360))
+        i += 1
+        time.sleep(1 / 30)
+
+
 def _ours(sim: FakeAutopilot, since: float = -math.inf):
     return [
         (t, m) for t, m in sim.messages("GIMBAL_MANAGER_SET_PITCHYAW", since) if m.get_srcComponent() == 191
@@ -88,6 +99,27 @@ def test_stop_event_stops_the_child_with_zero_rates():
             assert proc.exitcode == 0
             zeros = [t for t, m in _ours(sim, since=t_stop) if m.yaw_rate == 0.0 and m.pitch_rate == 0.0]
             assert zeros and zeros[0] - t_stop < 0.1
+        finally:
+            if proc.is_alive():
+                proc.kill()
+
+
+def test_a_lost_target_gets_zero_rates_at_once_not_a_coast():
+    """By default (`control.coast_s` 0) the first command after the tracker reports the loss is zero
+    rates, and so is every one after it: the gimbal does not turn on after the target it lost."""
+    with FakeAutopilot(SimSettings()) as sim:
+        proc, records, _, _ = _start(sim)
+        try:
+            i = _feed(records, 2.5)
+            cmds = _ours(sim)
+            assert cmds and cmds[-1][1].yaw_rate > 0  # turning right, toward the target
+            t_lost = time.monotonic()
+            _feed_lost(records, 1.0, i)
+            after = _ours(sim, since=t_lost + 0.1)  # a command already in flight may still turn
+            assert after, "no command after the loss"
+            moving = [(round(t - t_lost, 3), m.yaw_rate, m.pitch_rate) for t, m in after
+                      if m.yaw_rate != 0.0 or m.pitch_rate != 0.0]
+            assert not moving, moving
         finally:
             if proc.is_alive():
                 proc.kill()
