@@ -34,29 +34,19 @@ def _start(sim: FakeAutopilot):
     return proc, records, stop_event, progress
 
 
-def _feed(records, seconds: float, start_index: int = 1) -> int:
+def _feed(records, seconds: float, start_index: int = 1, lost: bool = False) -> int:
+    """Track records at 30 fps for `seconds`: the target right of centre on a 640x360 frame, or (`lost`)
+    none, the tracker having lost it; the next frame index."""
     i = start_index
     end = time.monotonic() + seconds
+    box = None if lost else Box.from_centre(560.0, 180.0, 30, 60)
+    state = TrackState.LOST if lost else TrackState.TRACKING
     while time.monotonic() < end:
-        box = Box.from_centre(560.0, 180.0, 30, 60)  # right of centre on a 640x360 frame
         with contextlib.suppress(queue.Full):
-            records.put_nowait(
-                TrackRecord(i, time.monotonic(), box, True, None, TrackState.TRACKING, 0.005, 640, 360)
-            )
+            records.put_nowait(TrackRecord(i, time.monotonic(), box, not lost, None, state, 0.005, 640, 360))
         i += 1
         time.sleep(1 / 30)
     return i
-
-
-def _feed_lost(records, seconds: float, start_index: int) -> None:
-    """Records of a target the tracker has lost (no box), at 30 fps."""
-    end, i = time.monotonic() + seconds, start_index
-    while time.monotonic() < end:
-        with contextlib.suppress(queue.Full):
-            records.put_nowait(TrackRecord(i, time.monotonic(), None, False, None, TrackState.LOST, 0.005,
-                                           640, 360))
-        i += 1
-        time.sleep(1 / 30)
 
 
 def _ours(sim: FakeAutopilot, since: float = -math.inf):
@@ -114,7 +104,7 @@ def test_a_lost_target_gets_zero_rates_at_once_not_a_coast():
             cmds = _ours(sim)
             assert cmds and cmds[-1][1].yaw_rate > 0  # turning right, toward the target
             t_lost = time.monotonic()
-            _feed_lost(records, 1.0, i)
+            _feed(records, 1.0, i, lost=True)
             after = _ours(sim, since=t_lost + 0.1)  # a command already in flight may still turn
             assert after, "no command after the loss"
             moving = [(round(t - t_lost, 3), m.yaw_rate, m.pitch_rate) for t, m in after
