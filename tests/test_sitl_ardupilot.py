@@ -17,6 +17,7 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_holds_on_loss,
     check_stop_motion_after_the_whole_daemon_is_killed,
     check_turns_then_stops_on_sigterm,
     commands,
@@ -78,6 +79,14 @@ def test_turns_toward_the_target_and_stops_on_sigterm(sitl, mode):
         check_turns_then_stops_on_sigterm(mon, daemon, t_start, f"ardupilot {mode}")
     finally:
         stop_daemon(daemon, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("mode", ["gimbal_rate", "gimbal_angle"])
+def test_a_lost_target_is_held_where_it_was_lost(sitl, mode):
+    """The control process alone on the link: after tracking, a loss stops the gimbal at once."""
+    mon = sitl["monitor"]
+    mon.set_pose(0.0, 0.0)
+    check_holds_on_loss(mon, CONN, "ardupilot", mode, f"ardupilot {mode}")
 
 
 def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(sitl):

@@ -19,6 +19,7 @@ import time
 import pytest
 from sitl_helpers import (
     alive,
+    check_holds_on_loss,
     check_stop_motion_after_the_whole_daemon_is_killed,
     check_turns_then_stops_on_sigterm,
     commands,
@@ -80,6 +81,14 @@ def test_turns_toward_the_target_and_stops_on_sigterm(px4, mode):
         check_turns_then_stops_on_sigterm(mon, daemon, t_start, f"px4 {mode}")
     finally:
         stop_daemon(daemon, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("mode", ["gimbal_rate", "gimbal_angle"])
+def test_a_lost_target_is_held_where_it_was_lost(px4, mode):
+    """The control process alone on the onboard link: after tracking, a loss stops the gimbal at once."""
+    mon = px4["monitor"]
+    mon.set_pose(0.0, 0.0, px4=True)
+    check_holds_on_loss(mon, PX4_ONBOARD, "px4", mode, f"px4 {mode}")
 
 
 def test_rate_mode_sigkill_of_control_stops_the_gimbal_within_300ms(px4):
