@@ -27,6 +27,8 @@ REQUEST_MAILBOX = 0
 ANSWER_MAILBOX = 1
 ACQUIRE, VERIFY = 0, 1
 MAX_OTHERS = 2  # an acquisition answer carries the best candidate and up to this many after it
+PERSON = 0  # COCO class ids
+RIDES = (1, 3)  # bicycle, motorcycle: a rider is boxed as either, or as a person, from frame to frame
 PURPOSES = {ACQUIRE: "acquire", VERIFY: "verify"}
 
 
@@ -308,6 +310,14 @@ def pick_target(
     return ranked[0] if ranked else None
 
 
+def target_classes(learnt: int, configured: tuple[int, ...]) -> tuple[int, ...]:
+    """The classes a target learnt as `learnt` is looked for as, among the `configured` ones: a rider
+    learnt as a bicycle or motorcycle also as the other ride and as a person (the detector calls the
+    same rider each of them in turn); any other class alone (a person is never taken for a bike)."""
+    group = (learnt, *[c for c in RIDES if c != learnt], PERSON) if learnt in RIDES else (learnt,)
+    return tuple(c for c in group if c in configured) or (learnt,)
+
+
 def first_class_found(detections: list, classes: tuple[int, ...]) -> tuple[int, ...]:
     """Acquisition without a selection: the first of `classes` (in the configured order) that any of
     `detections` is, alone (a person before a bicycle before a car); the first class when none is."""
@@ -402,7 +412,8 @@ class DetectorService:
     its template (`DetectionRequest.judged`); without that, re-acquiring it is left to the tracker's
     own recovery: nothing would tell it from whoever else is in the gate. The target's class is
     learnt from the first check that agrees with the track (the ground station may select a car as
-    well as a person); until then a search without a box looks for the first of `detector.classes`
+    well as a person; a rider learnt as a bicycle or motorcycle is looked for as either and as a
+    person, `target_classes`); until then a search without a box looks for the first of `detector.classes`
     on the whole frame and, in the crop at the frame's centre, for the first of them found there
     (`first_class_found`); anything else for any of them.
     """
@@ -441,7 +452,7 @@ class DetectorService:
         detections = self.detect(frame, request)
         inference_s = timer() - start
         if self.target_class is not None:
-            classes: tuple[int, ...] = (self.target_class,)
+            classes: tuple[int, ...] = target_classes(self.target_class, self.classes)
         elif request.purpose == ACQUIRE and request.box is None:
             # The whole frame: a person. The frame's centre, where the camera is pointed at its customer:
             # a person there, else the next class found (a rider in the air is often boxed as their bike).
