@@ -200,8 +200,8 @@ def check_holds_on_loss(mon, connection: str, profile: str, mode: str, label: st
     """The control process alone (a real child process on the autopilot's link), fed track records at
     30 fps: the target right of and above the centre until the gimbal has turned toward it, then none,
     the tracker having lost it. By default a lost target is held where it was lost: the gimbal moves no
-    more than 0.5 deg from 0.3 s to 2.5 s after the loss. `control`: settings to override (a test that
-    coasting would fail it); FIGURE lines for the README."""
+    more than 0.5 deg from 0.3 s to 2.5 s after the loss. `control`: control settings to override
+    (`coast_s=1.0`, coasting on after the loss, fails the check: 8-10 deg); FIGURE lines for the README."""
     ctx = mp.get_context("spawn")
     cfg = replace(
         DaemonConfig(),
