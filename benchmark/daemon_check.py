@@ -173,6 +173,7 @@ def format_table(rows: list[dict[str, Any]], select: bool) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, run every clip, print the table."""
     from benchmark.datasets import resolve_inputs
+    from benchmark.executor import quiet_opencv
     from benchmark.pipeline import daemon_config, parse_costs
     from flycamd.errors import FlycamError
     from flycamd.fileio import make_folder
@@ -191,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
                              "policy's event): DIR/<clip>.csv")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    quiet_opencv()  # the prediction runs here: the DNN trackers' warnings on every init, as in `flycamd run`
     try:
         cfg = daemon_config(args.config)
         costs = parse_costs(args.cost)

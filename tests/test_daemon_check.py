@@ -118,7 +118,15 @@ def test_every_clip_keeps_its_track_log_under_the_folder_given(tmp_path, monkeyp
 
     monkeypatch.setattr(daemon_check, "check_clip", fake_check)
     logs = tmp_path / "logs"
-    assert daemon_check.main([str(clip), "--no-select", "--track-logs", str(logs)]) == 0
+    levels = cv2.utils.logging
+    before = levels.getLogLevel()
+    levels.setLogLevel(levels.LOG_LEVEL_WARNING)
+    try:
+        assert daemon_check.main([str(clip), "--no-select", "--track-logs", str(logs)]) == 0
+        # The prediction runs in this process: NanoTrack's OpenCV warnings on every init are silenced.
+        assert levels.getLogLevel() == levels.LOG_LEVEL_ERROR
+    finally:
+        levels.setLogLevel(before)
     assert seen == [("good", False, logs / "good.csv")] and logs.is_dir()
     assert "| good | checked |" in capsys.readouterr().out
 
