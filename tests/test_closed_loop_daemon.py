@@ -149,7 +149,7 @@ def test_daemon_closed_loop_on_a_real_clip(data_dir, capsys):
 
 def test_daemon_policy_keeps_the_person_in_view_through_occlusions(data_dir, models_dir, capsys):
     """group3: the customer walks under trees twice, beside look-alikes. With the tracker alone the gimbal
-    follows NanoTrack's drift (48-56 % of frames inside the view, README); the daemon's default policy
+    follows NanoTrack's drift (47-57 % of frames inside the view, README); the daemon's default policy
     (YOLOX checks, absence, re-acquisition) keeps the customer in view."""
     seq = data_dir / "uav123" / "group3_2_f523-782"
     if not seq.is_dir():
@@ -165,7 +165,7 @@ def test_closed_loop_on_a_video_clip_counts_the_boxes_shown_while_the_person_is_
     """04_pedestrian2 (TLD: a 320x240 video, the walker out of the frame on 72 of its 338 frames), through
     `benchmark.closed_loop`: a 192x144 view, the clip played at its 25 fps into a 30 fps camera, so 72 x
     30 / 25 = 86 camera frames without the person. NanoTrack alone never reports failure (a box on all
-    of them); the daemon's policy leaves most of them without a box (9-21 % with one, README)."""
+    of them); the daemon's policy leaves most of them without a box (8-21 % with one, README)."""
     from benchmark.closed_loop import run_clip, view_for
     from benchmark.datasets import resolve_inputs
 
