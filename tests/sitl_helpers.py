@@ -2,27 +2,21 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
-import multiprocessing as mp
 import os
-import queue
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import yaml
+from test_control_process import feed, start_control
 from test_daemon_run import Daemon
 
-from flycamd.control.process import control_standalone
-from flycamd.control.settings import CameraModelSettings, ControlSettings, MavlinkSettings
-from flycamd.core import Box, TrackRecord, TrackState
-from flycamd.daemon.settings import DaemonConfig
+from flycamd.core import Box
 from flycamd.mavlink import connect
 
 W, H = 320, 240
@@ -202,38 +196,15 @@ def check_holds_on_loss(mon, connection: str, profile: str, mode: str, label: st
     the tracker having lost it. By default a lost target is held where it was lost: the gimbal moves no
     more than 0.5 deg from 0.3 s to 2.5 s after the loss. `control`: control settings to override
     (`coast_s=1.0`, coasting on after the loss, fails the check: 8-10 deg); FIGURE lines for the README."""
-    ctx = mp.get_context("spawn")
-    cfg = replace(
-        DaemonConfig(),
-        control=ControlSettings(enabled=True, mode=mode, camera=CameraModelSettings(hfov_deg=HFOV_DEG),
-                                **control),
-        mavlink=MavlinkSettings(connection=connection, profile=profile),
-    )
-    records, selections = ctx.Queue(32), ctx.Queue(8)
-    stop_event, progress = ctx.Event(), ctx.Value("d", 0.0)
-    proc = ctx.Process(target=control_standalone, args=(cfg, records, selections, stop_event, progress))
-    proc.start()
+    proc, records, stop_event, _ = start_control(connection, mode, profile, HFOV_DEG, **control)
     target = Box.from_centre(TARGET[0], TARGET[1], TARGET[2], TARGET[3])
-    index = 1
-
-    def feed(seconds: float, box: Box | None, until=lambda: False) -> None:
-        nonlocal index
-        end = time.monotonic() + seconds
-        state = TrackState.TRACKING if box is not None else TrackState.LOST
-        while time.monotonic() < end and not until():
-            with contextlib.suppress(queue.Full):
-                records.put_nowait(TrackRecord(index, time.monotonic(), box, box is not None, None, state,
-                                               0.005, W, H))
-            index += 1
-            time.sleep(1 / 30)
-
     try:
         start_pan = mon.pan_now() or 0.0
-        feed(25.0, target, until=lambda: (mon.pan_now() or 0.0) > start_pan + 4.0)
+        i = feed(records, 25.0, target, size=(W, H), until=lambda: (mon.pan_now() or 0.0) > start_pan + 4.0)
         assert (mon.pan_now() or 0.0) > start_pan + 4.0, "the gimbal never turned toward the target"
-        feed(0.5, target)  # turning steadily: the controller's velocity estimate has the gimbal's motion
+        i = feed(records, 0.5, target, i, (W, H))  # turning steadily: the velocity estimate has the motion
         t_lost = time.monotonic()
-        feed(2.5, None)
+        feed(records, 2.5, None, i, (W, H))
         after = mon.motion(t_lost + 0.3, t_lost + 2.5)
         figure(f"{label} target lost: motion 0.3-2.5 s after", after, "deg")
         figure(f"{label} target lost: settled after", settle_time(mon.gimbal(t_lost - 0.1), t_lost), "s")

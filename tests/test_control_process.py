@@ -20,11 +20,15 @@ from flycamd.sim.autopilot import FakeAutopilot, SimSettings
 CTX = mp.get_context("spawn")
 
 
-def _start(sim: FakeAutopilot):
+def start_control(connection: str, mode: str = "gimbal_rate", profile: str = "ardupilot",
+                  hfov_deg: float = 60, **control: object):
+    """The control process alone, a real spawned child on `connection`; `control`: settings to override.
+    Returns the process, its record queue, stop event and progress value."""
     cfg = replace(
         DaemonConfig(),
-        control=ControlSettings(enabled=True, mode="gimbal_rate", camera=CameraModelSettings(hfov_deg=60)),
-        mavlink=MavlinkSettings(connection=sim.address),
+        control=ControlSettings(enabled=True, mode=mode, camera=CameraModelSettings(hfov_deg=hfov_deg),
+                                **control),
+        mavlink=MavlinkSettings(connection=connection, profile=profile),
     )
     records, selections = CTX.Queue(32), CTX.Queue(8)
     stop_event, progress = CTX.Event(), CTX.Value("d", 0.0)
@@ -34,16 +38,20 @@ def _start(sim: FakeAutopilot):
     return proc, records, stop_event, progress
 
 
-def _feed(records, seconds: float, start_index: int = 1, lost: bool = False) -> int:
-    """Track records at 30 fps for `seconds`: the target right of centre on a 640x360 frame, or (`lost`)
-    none, the tracker having lost it; the next frame index."""
+RIGHT_OF_CENTRE = Box.from_centre(560.0, 180.0, 30, 60)  # on a 640x360 frame
+
+
+def feed(records, seconds: float, box: Box | None = RIGHT_OF_CENTRE, start_index: int = 1,
+         size: tuple[int, int] = (640, 360), until=lambda: False) -> int:  # noqa: ANN001
+    """Track records at 30 fps for `seconds` (or until `until()`): the target at `box` on a frame of
+    `size`, or (None) none, the tracker having lost it; the next frame index."""
     i = start_index
     end = time.monotonic() + seconds
-    box = None if lost else Box.from_centre(560.0, 180.0, 30, 60)
-    state = TrackState.LOST if lost else TrackState.TRACKING
-    while time.monotonic() < end:
+    state = TrackState.TRACKING if box is not None else TrackState.LOST
+    while time.monotonic() < end and not until():
         with contextlib.suppress(queue.Full):
-            records.put_nowait(TrackRecord(i, time.monotonic(), box, not lost, None, state, 0.005, 640, 360))
+            records.put_nowait(TrackRecord(i, time.monotonic(), box, box is not None, None, state, 0.005,
+                                           *size))
         i += 1
         time.sleep(1 / 30)
     return i
@@ -57,9 +65,9 @@ def _ours(sim: FakeAutopilot, since: float = -math.inf):
 
 def test_sigterm_sends_zero_rates_within_100ms():
     with FakeAutopilot(SimSettings()) as sim:
-        proc, records, _, progress = _start(sim)
+        proc, records, _, progress = start_control(sim.address)
         try:
-            _feed(records, 2.5)  # includes the child's start-up (spawn + imports)
+            feed(records, 2.5)  # includes the child's start-up (spawn + imports)
             cmds = _ours(sim)
             assert cmds and cmds[-1][1].yaw_rate > 0  # turning right, toward the target
             assert time.monotonic() - progress.value < 1.0  # the loop reports progress
@@ -80,9 +88,9 @@ def test_sigterm_sends_zero_rates_within_100ms():
 
 def test_stop_event_stops_the_child_with_zero_rates():
     with FakeAutopilot(SimSettings()) as sim:
-        proc, records, stop_event, _ = _start(sim)
+        proc, records, stop_event, _ = start_control(sim.address)
         try:
-            _feed(records, 2.0)
+            feed(records, 2.0)
             t_stop = time.monotonic()
             stop_event.set()
             proc.join(5.0)
@@ -98,13 +106,13 @@ def test_a_lost_target_gets_zero_rates_at_once_not_a_coast():
     """By default (`control.coast_s` 0) the first command after the tracker reports the loss is zero
     rates, and so is every one after it: the gimbal does not turn on after the target it lost."""
     with FakeAutopilot(SimSettings()) as sim:
-        proc, records, _, _ = _start(sim)
+        proc, records, _, _ = start_control(sim.address)
         try:
-            i = _feed(records, 2.5)
+            i = feed(records, 2.5)
             cmds = _ours(sim)
             assert cmds and cmds[-1][1].yaw_rate > 0  # turning right, toward the target
             t_lost = time.monotonic()
-            _feed(records, 1.0, i, lost=True)
+            feed(records, 1.0, None, i)
             after = _ours(sim, since=t_lost + 0.1)  # a command already in flight may still turn
             assert after, "no command after the loss"
             moving = [(round(t - t_lost, 3), m.yaw_rate, m.pitch_rate) for t, m in after
